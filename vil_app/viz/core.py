@@ -1,0 +1,76 @@
+"""Rerun plumbing shared by every stage: one recording stream per command run, passed explicitly.
+
+Entity paths by stage (DESIGN.md): ``demo/...``, ``mimo/...``, ``grasping/...``, ``sim/...``,
+``execute/...``. Timelines: ``frame`` (demo frames), ``sim_time`` (seconds), ``stage``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import trimesh
+
+TIMELINE_FRAME = "frame"
+TIMELINE_SIM = "sim_time"
+TIMELINE_STAGE = "stage"
+
+
+def open_recording(application_id: str, path: str | Path) -> rr.RecordingStream:
+    """A new recording stream that writes to ``path`` (an ``.rrd`` file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream(application_id)
+    rec.save(str(path))
+    return rec
+
+
+def close_recording(rec: rr.RecordingStream) -> None:
+    """Flush and finish the file (writes the footer that readers need)."""
+    rec.flush()
+    rec.disconnect()
+
+
+def log_mesh(
+    rec: rr.RecordingStream,
+    entity: str,
+    mesh: trimesh.Trimesh,
+    color: tuple[int, int, int] | np.ndarray = (180, 180, 180),
+    static: bool = True,
+) -> None:
+    """Log a triangle mesh (in its entity's frame) with vertex normals and one colour."""
+    rec.log(
+        entity,
+        rr.Mesh3D(
+            vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
+            triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
+            vertex_normals=np.asarray(mesh.vertex_normals, dtype=np.float32),
+            albedo_factor=np.asarray(color, dtype=np.uint8),
+        ),
+        static=static,
+    )
+
+
+def log_pose(rec: rr.RecordingStream, entity: str, T_parent_child: np.ndarray, static: bool = False) -> None:
+    """Log a rigid transform from the entity's frame to its parent's."""
+    T = np.asarray(T_parent_child, dtype=np.float64)
+    rec.log(entity, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=static)
+
+
+def log_points(
+    rec: rr.RecordingStream,
+    entity: str,
+    points: np.ndarray,
+    colors: np.ndarray | tuple[int, int, int] | None = None,
+    radii: float = 0.002,
+    static: bool = False,
+) -> None:
+    rec.log(entity, rr.Points3D(np.asarray(points, dtype=np.float32), colors=colors, radii=radii), static=static)
+
+
+def read_entity_paths(path: str | Path) -> set[str]:
+    """All entity paths stored in an ``.rrd`` file (used by tests to check what was logged)."""
+    import rerun.chunk as rc
+
+    return {str(c.entity_path) for c in rc.RrdReader(str(path)).stream()}
