@@ -20,5 +20,5 @@ def cache_dir(sub: str = "") -> Path:
 
 
 def robots_dir() -> Path:
-    """Robot descriptions shipped with the package (URDFs as data)."""
-    return PACKAGE_ROOT / "assets" / "robots"
+    """Robot descriptions as data files (``robots/<name>/``: URDF, SRDF, README, hand.yaml)."""
+    return REPO_ROOT / "robots"
