@@ -1,0 +1,263 @@
+"""CPU ray-cast RGB-D renderer on Open3D's ``RaycastingScene`` (tensor API).
+
+A frame is rendered by moving every mesh into the camera frame (``T_cam_world @ T_world_obj``),
+building a fresh Embree scene from the cached triangle arrays (about a millisecond for tens of
+thousands of triangles) and casting one ray per pixel from the camera centre. The ray directions
+are ``((u - cx) / fx, (v - cy) / fy, 1)``, so the hit distance *is* the metric depth along the
+optical axis. Colour is Lambert + ambient shading of a per-object colour or procedural texture;
+there are no shadows or reflections.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from vil_app.errors import VilError
+from vil_app.geometry.se3 import invert_T
+from vil_app.rendering.camera import Intrinsics
+from vil_app.rendering.noise import DepthNoise, apply_depth_noise
+from vil_app.rendering.textures import Texture
+
+_INVALID_ID = np.uint32(0xFFFFFFFF)
+
+
+@dataclass(frozen=True, eq=False)
+class SceneObject:
+    """One mesh in the scene. ``mesh`` is in the object frame; ``T_world_obj`` places it.
+
+    ``texture`` (object-frame procedural colours) overrides ``color`` where given.
+    ``instance_id`` is written into the segmentation image and must be >= 1 (0 = background).
+    """
+
+    name: str
+    mesh: trimesh.Trimesh
+    T_world_obj: np.ndarray
+    color: tuple[int, int, int] = (180, 180, 180)
+    texture: Texture | None = None
+    instance_id: int = 1
+
+
+@dataclass(frozen=True)
+class Light:
+    """A directional light plus ambient term. ``direction_world`` points from the surface towards
+    the light; ``headlight`` adds a light along the viewing direction (keeps camera-facing
+    surfaces readable whatever the light direction)."""
+
+    direction_world: tuple[float, float, float] = (0.35, -0.25, 1.0)
+    ambient: float = 0.30
+    diffuse: float = 0.55
+    headlight: float = 0.20
+
+
+@dataclass(frozen=True, eq=False)
+class RGBDFrame:
+    """One rendered frame. ``rgb`` uint8 (H, W, 3); ``depth`` float32 metres (H, W), 0 = invalid;
+    ``seg`` int32 instance ids (H, W), 0 = background; ``normals`` float32 (H, W, 3) unit surface
+    normals in the camera frame facing the camera (zeros where nothing was hit), if requested."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    seg: np.ndarray
+    normals: np.ndarray | None = None
+
+
+@dataclass
+class _MeshEntry:
+    mesh: trimesh.Trimesh  # keeps the mesh alive so its id() cannot be reused while cached
+    vertices: np.ndarray  # (V, 3) float32
+    faces: np.ndarray  # (F, 3) uint32
+    faces_tensor: object  # open3d.core.Tensor of faces
+
+
+@dataclass
+class _RayEntry:
+    dirs: np.ndarray  # (H, W, 3) float32, z = 1
+    rays: object  # open3d.core.Tensor (H, W, 6)
+    dir_norm: np.ndarray  # (H, W) float32, |dir|
+
+
+@dataclass
+class Renderer:
+    """Renders RGB-D frames; caches triangle arrays per mesh and ray bundles per intrinsics.
+
+    ``nthreads`` = 0 lets Open3D pick. ``background`` is the colour of pixels that hit nothing.
+    ``smooth_normals`` shades with interpolated vertex normals instead of face normals (slower).
+    """
+
+    background: tuple[int, int, int] = (48, 52, 58)
+    nthreads: int = 0
+    smooth_normals: bool = False
+    max_cached_meshes: int = 64
+    _meshes: OrderedDict[int, _MeshEntry] = field(default_factory=OrderedDict, repr=False)
+    _rays: dict[Intrinsics, _RayEntry] = field(default_factory=dict, repr=False)
+
+    def _mesh_entry(self, mesh: trimesh.Trimesh) -> _MeshEntry:
+        import open3d as o3d
+
+        key = id(mesh)
+        entry = self._meshes.get(key)
+        if entry is not None and entry.mesh is mesh:
+            self._meshes.move_to_end(key)
+            return entry
+        faces = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
+        if len(faces) == 0:
+            raise VilError("cannot render an empty mesh (no triangles); check the object's mesh")
+        entry = _MeshEntry(
+            mesh=mesh,
+            vertices=np.ascontiguousarray(mesh.vertices, dtype=np.float32),
+            faces=faces,
+            faces_tensor=o3d.core.Tensor(faces),
+        )
+        self._meshes[key] = entry
+        while len(self._meshes) > self.max_cached_meshes:
+            self._meshes.popitem(last=False)
+        return entry
+
+    def _ray_entry(self, K: Intrinsics) -> _RayEntry:
+        import open3d as o3d
+
+        entry = self._rays.get(K)
+        if entry is None:
+            u = (np.arange(K.width, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx)
+            v = (np.arange(K.height, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy)
+            dirs = np.empty((K.height, K.width, 3), dtype=np.float32)
+            dirs[..., 0] = u[None, :]
+            dirs[..., 1] = v[:, None]
+            dirs[..., 2] = 1.0
+            rays = np.zeros((K.height, K.width, 6), dtype=np.float32)
+            rays[..., 3:] = dirs
+            entry = _RayEntry(dirs=dirs, rays=o3d.core.Tensor(rays), dir_norm=np.linalg.norm(dirs, axis=-1))
+            self._rays[K] = entry
+        return entry
+
+    def render(
+        self,
+        objects: list[SceneObject] | tuple[SceneObject, ...],
+        intrinsics: Intrinsics,
+        T_world_cam: np.ndarray,
+        noise: DepthNoise | None = None,
+        rng: np.random.Generator | None = None,
+        light: Light = Light(),
+        with_normals: bool = True,
+    ) -> RGBDFrame:
+        """Render ``objects`` seen by a camera at ``T_world_cam`` (OpenCV frame).
+
+        With ``noise`` the depth image is corrupted by the sensor model (needs ``rng``);
+        colours and segmentation stay noise-free.
+        """
+        import open3d as o3d
+
+        if noise is not None and rng is None:
+            raise VilError("render_rgbd: a depth noise model needs a numpy Generator (rng=...)")
+        T_cam_world = invert_T(np.asarray(T_world_cam, dtype=np.float64))
+        ray = self._ray_entry(intrinsics)
+        H, W = intrinsics.height, intrinsics.width
+
+        scene = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
+        entries: list[_MeshEntry] = []
+        poses_cam: list[np.ndarray] = []
+        for obj in objects:
+            if obj.instance_id < 1:
+                raise VilError(f"scene object {obj.name!r}: instance_id must be >= 1 (0 is background)")
+            e = self._mesh_entry(obj.mesh)
+            T_cam_obj = T_cam_world @ np.asarray(obj.T_world_obj, dtype=np.float64)
+            R = T_cam_obj[:3, :3].astype(np.float32)
+            t = T_cam_obj[:3, 3].astype(np.float32)
+            v_cam = e.vertices @ R.T
+            v_cam += t
+            scene.add_triangles(o3d.core.Tensor(v_cam), e.faces_tensor)
+            entries.append(e)
+            poses_cam.append(T_cam_obj)
+
+        ans = scene.cast_rays(ray.rays, nthreads=self.nthreads)
+        t_hit = ans["t_hit"].numpy()
+        geom = ans["geometry_ids"].numpy()
+        hit = np.isfinite(t_hit)
+        depth = np.where(hit, t_hit, 0.0).astype(np.float32)
+
+        n_obj = len(objects)
+        # Per-geometry lookup tables; index n_obj is the "no hit" slot.
+        gidx = np.where(hit, geom, n_obj).astype(np.intp)
+        ids = np.zeros(n_obj + 1, dtype=np.int32)
+        base = np.zeros((n_obj + 1, 3), dtype=np.float32)
+        for i, obj in enumerate(objects):
+            ids[i] = obj.instance_id
+            base[i] = np.asarray(obj.color, dtype=np.float32) / 255.0
+        seg = ids[gidx]
+
+        normals = ans["primitive_normals"].numpy()
+        if self.smooth_normals:
+            normals = self._smooth(normals, ans, gidx, entries, poses_cam, hit)
+        # Face the camera: a ray hitting a back face sees the flipped normal.
+        facing = np.einsum("hwc,hwc->hw", normals, ray.dirs)
+        normals = np.where((facing > 0)[..., None], -normals, normals)
+        normals[~hit] = 0.0
+
+        albedo = base[gidx]
+        for i, obj in enumerate(objects):
+            if obj.texture is None:
+                continue
+            m = gidx == i
+            if not m.any():
+                continue
+            p_cam = ray.dirs[m] * depth[m][:, None]
+            T_obj_cam = invert_T(poses_cam[i])
+            p_obj = p_cam @ T_obj_cam[:3, :3].T.astype(np.float32) + T_obj_cam[:3, 3].astype(np.float32)
+            albedo[m] = obj.texture.colors(p_obj)
+
+        l_cam = T_cam_world[:3, :3] @ np.asarray(light.direction_world, dtype=np.float64)
+        l_cam = (l_cam / np.linalg.norm(l_cam)).astype(np.float32)
+        lambert = np.clip(normals @ l_cam, 0.0, None)
+        shade = light.ambient + light.diffuse * lambert
+        if light.headlight > 0:
+            shade += light.headlight * np.clip(-facing / ray.dir_norm, 0.0, None)
+        rgb_f = albedo * shade[..., None]
+        rgb = np.clip(rgb_f * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        rgb[~hit] = np.asarray(self.background, dtype=np.uint8)
+
+        if noise is not None:
+            assert rng is not None
+            depth = apply_depth_noise(depth, normals, intrinsics, noise, rng)
+        return RGBDFrame(rgb=rgb, depth=depth, seg=seg, normals=normals if with_normals else None)
+
+    @staticmethod
+    def _smooth(
+        face_normals: np.ndarray,
+        ans: dict,
+        gidx: np.ndarray,
+        entries: list[_MeshEntry],
+        poses_cam: list[np.ndarray],
+        hit: np.ndarray,
+    ) -> np.ndarray:
+        prim = ans["primitive_ids"].numpy()
+        uv = ans["primitive_uvs"].numpy()
+        out = face_normals.copy()
+        for i, e in enumerate(entries):
+            m = gidx == i
+            if not m.any():
+                continue
+            vn = np.asarray(e.mesh.vertex_normals, dtype=np.float32) @ poses_cam[i][:3, :3].T.astype(np.float32)
+            tri = e.faces[prim[m]]
+            a, b = uv[m][:, 0:1], uv[m][:, 1:2]
+            n = (1.0 - a - b) * vn[tri[:, 0]] + a * vn[tri[:, 1]] + b * vn[tri[:, 2]]
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+            out[m] = n
+        return out
+
+
+def render_rgbd(
+    objects: list[SceneObject] | tuple[SceneObject, ...],
+    intrinsics: Intrinsics,
+    T_world_cam: np.ndarray,
+    noise: DepthNoise | None = None,
+    rng: np.random.Generator | None = None,
+    light: Light = Light(),
+    renderer: Renderer | None = None,
+) -> RGBDFrame:
+    """Render one RGB-D frame (see ``Renderer.render``). Pass a long-lived ``renderer`` when
+    rendering many frames so meshes and rays are cached between frames."""
+    return (renderer or Renderer()).render(objects, intrinsics, T_world_cam, noise=noise, rng=rng, light=light)
