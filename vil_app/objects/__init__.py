@@ -1,1 +1,24 @@
-"""objects stage."""
+"""Object categories: procedural generators (mug, bowl, bottle, container) and mesh import.
+
+Importing this package registers every category in ``CATEGORIES``; ``get_category(name)`` gives
+an instance of one (``sample(split, index)``, ``canonical()``, ``from_params(...)``).
+"""
+
+from __future__ import annotations
+
+from vil_app.objects import mug as _mug  # noqa: F401  (registers)
+from vil_app.objects.base import CATEGORIES, SPLITS, Category, ObjectInstance
+from vil_app.objects.procedural import ParamSpec, ProceduralCategory
+
+
+def get_category(name: str) -> ProceduralCategory:
+    """The category registered as ``name`` (VilError listing the known ones otherwise)."""
+    return CATEGORIES.get(name)()
+
+
+def category_names() -> list[str]:
+    return CATEGORIES.names()
+
+
+__all__ = ["CATEGORIES", "SPLITS", "Category", "ObjectInstance", "ParamSpec", "ProceduralCategory",
+           "get_category", "category_names"]
