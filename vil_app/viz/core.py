@@ -74,3 +74,23 @@ def read_entity_paths(path: str | Path) -> set[str]:
     import rerun.chunk as rc
 
     return {str(c.entity_path) for c in rc.RrdReader(str(path)).stream()}
+
+
+def set_frame(rec: rr.RecordingStream, index: int) -> None:
+    """Set the ``frame`` timeline (demo frame index) for what is logged next."""
+    rec.set_time(TIMELINE_FRAME, sequence=int(index))
+
+
+def set_sim_time(rec: rr.RecordingStream, seconds: float) -> None:
+    """Set the ``sim_time`` timeline (seconds) for what is logged next."""
+    rec.set_time(TIMELINE_SIM, duration=float(seconds))
+
+
+def set_stage(rec: rr.RecordingStream, index: int) -> None:
+    """Set the ``stage`` timeline (pipeline stage number) for what is logged next."""
+    rec.set_time(TIMELINE_STAGE, sequence=int(index))
+
+
+def log_scalar(rec: rr.RecordingStream, entity: str, value: float) -> None:
+    """Log one scalar sample (e.g. a loss under ``metrics/...``) at the current time."""
+    rec.log(entity, rr.Scalars(float(value)))
