@@ -6,7 +6,10 @@ an instance of one (``sample(split, index)``, ``canonical()``, ``from_params(...
 
 from __future__ import annotations
 
-from vil_app.objects import mug as _mug  # noqa: F401  (registers)
+from vil_app.objects import bottle as _bottle  # noqa: F401  (importing registers)
+from vil_app.objects import bowl as _bowl  # noqa: F401
+from vil_app.objects import container as _container  # noqa: F401
+from vil_app.objects import mug as _mug  # noqa: F401
 from vil_app.objects.base import CATEGORIES, SPLITS, Category, ObjectInstance
 from vil_app.objects.procedural import ParamSpec, ProceduralCategory
 
