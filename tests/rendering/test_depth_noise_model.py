@@ -22,7 +22,7 @@ def _wall(z: float, tilt_deg: float = 0.0) -> SceneObject:
 
 
 def _residual_std(renderer: Renderer, z: float, cfg: DepthNoise, seed: int) -> float:
-    clean = renderer.render([_wall(z)], K, np.eye(4))
+    clean = renderer.render([_wall(z)], K, np.eye(4), with_normals=True)
     noisy = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(seed))
     ok = (noisy > 0) & (clean.depth > 0)
     return float(np.std(noisy[ok] - clean.depth[ok]))
@@ -42,7 +42,7 @@ def test_axial_noise_grows_with_distance_and_matches_model() -> None:
 
 def test_noise_is_deterministic_by_seed() -> None:
     renderer = Renderer()
-    clean = renderer.render([_wall(1.2), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4))
+    clean = renderer.render([_wall(1.2), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4), with_normals=True)
     cfg = DepthNoise(lateral_sigma_px=0.7, flying_pixel_prob=0.3)
     a = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(11))
     b = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(11))
@@ -58,7 +58,7 @@ def test_grazing_angles_become_invalid() -> None:
     rng = np.random.default_rng(0)
     fronto = renderer.render([_wall(1.5)], K, np.eye(4), noise=cfg, rng=rng)
     grazing = renderer.render([_wall(1.5, tilt_deg=86.0)], K, np.eye(4), noise=cfg, rng=rng)
-    clean_grazing = renderer.render([_wall(1.5, tilt_deg=86.0)], K, np.eye(4))
+    clean_grazing = renderer.render([_wall(1.5, tilt_deg=86.0)], K, np.eye(4), with_normals=True)
     assert (fronto.depth > 0).mean() > 0.99
     seen = clean_grazing.depth > 0
     assert seen.sum() > 1000
@@ -71,7 +71,7 @@ def test_grazing_angles_become_invalid() -> None:
 
 def test_edges_dropout_range_and_quantisation() -> None:
     renderer = Renderer()
-    clean = renderer.render([_wall(1.5), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4))
+    clean = renderer.render([_wall(1.5), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4), with_normals=True)
     cfg = DepthNoise(edge_invalid_prob=1.0, dropout_prob=0.0, max_incidence_deg=90.0)
     noisy = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(0))
     # The ball's outline (a depth jump of ~0.5 m) is invalid; its inside mostly is not.
@@ -90,13 +90,13 @@ def test_edges_dropout_range_and_quantisation() -> None:
                              np.random.default_rng(0))
     frac = (drop[clean.depth > 0] == 0).mean()
     assert 0.17 < frac < 0.23
-    near = renderer.render([_wall(0.3)], K, np.eye(4))
+    near = renderer.render([_wall(0.3)], K, np.eye(4), with_normals=True)
     assert (apply_depth_noise(near.depth, near.normals, K, DepthNoise(), np.random.default_rng(0)) == 0).all()
 
 
 def test_flying_pixels_lie_between_surfaces() -> None:
     renderer = Renderer()
-    clean = renderer.render([_wall(1.5), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4))
+    clean = renderer.render([_wall(1.5), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4), with_normals=True)
     cfg = DepthNoise(edge_invalid_prob=0.0, flying_pixel_prob=1.0, dropout_prob=0.0, max_incidence_deg=90.0,
                      quantization_m=0.0, axial_base_m=0.0, axial_quadratic_m=0.0, axial_angle_m=0.0)
     noisy = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(0))

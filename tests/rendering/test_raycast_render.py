@@ -65,7 +65,7 @@ def test_shading_and_colours(sphere: trimesh.Trimesh) -> None:
     renderer = Renderer(background=(10, 20, 30))
     # Light from image-up (-y) and towards the camera (-z): the top of the ball is the bright side.
     light = Light(direction_world=(0.0, -1.0, -1.0), ambient=0.2, diffuse=0.8, headlight=0.0)
-    frame = renderer.render(_sphere_scene(sphere, color=(200, 60, 40)), K, np.eye(4), light=light)
+    frame = renderer.render(_sphere_scene(sphere, color=(200, 60, 40)), K, np.eye(4), light=light, with_normals=True)
     assert tuple(frame.rgb[0, 0]) == (10, 20, 30)
     vs, us = np.nonzero(frame.seg == 7)
     top = frame.rgb[vs.min() + 5, int(round(K.cx))].astype(int)

@@ -91,11 +91,13 @@ def apply_depth_noise(
     intrinsics: Intrinsics,
     cfg: DepthNoise,
     rng: np.random.Generator,
+    cos_incidence: np.ndarray | None = None,
 ) -> np.ndarray:
     """A noisy copy of a perfect ``depth`` image (float32 metres, 0 = invalid).
 
-    ``normals_cam`` (H, W, 3) are unit surface normals in the camera frame; without them the
-    incidence-angle effects are skipped.
+    The incidence angle comes from ``normals_cam`` (H, W, 3; unit surface normals in the camera
+    frame) or directly from ``cos_incidence`` (H, W; cosine between normal and viewing ray, as
+    the renderer computes it); with neither, the incidence-angle effects are skipped.
     """
     depth = np.asarray(depth, dtype=np.float32)
     h, w = depth.shape
@@ -110,7 +112,9 @@ def apply_depth_noise(
         out = out[vv, uu]
         valid = out > 0
 
-    if normals_cam is not None:
+    if cos_incidence is not None:
+        theta = np.arccos(np.clip(np.asarray(cos_incidence, dtype=np.float32), 0.0, 1.0))
+    elif normals_cam is not None:
         u = (np.arange(w, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
         v = (np.arange(h, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
         inv_norm = 1.0 / np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)
@@ -125,7 +129,7 @@ def apply_depth_noise(
 
     r = rng.random((h, w), dtype=np.float32)
     invalid = ~valid
-    if normals_cam is not None and cfg.max_incidence_deg < 90.0:
+    if (normals_cam is not None or cos_incidence is not None) and cfg.max_incidence_deg < 90.0:
         t_max = np.radians(cfg.max_incidence_deg)
         ramp = np.radians(max(cfg.grazing_ramp_deg, 1e-6))
         p_graze = np.clip((theta - (t_max - ramp)) / ramp, 0.0, 1.0)

@@ -77,7 +77,9 @@ class _MeshEntry:
 class _RayEntry:
     dirs: np.ndarray  # (H, W, 3) float32, z = 1
     rays: object  # open3d.core.Tensor (H, W, 6)
-    dir_norm: np.ndarray  # (H, W) float32, |dir|
+    inv_norm: np.ndarray  # (H * W,) float32, 1 / |dir|
+    dx: np.ndarray  # (H * W,) float32, x of dir
+    dy: np.ndarray  # (H * W,) float32, y of dir
 
 
 @dataclass
@@ -130,7 +132,13 @@ class Renderer:
             dirs[..., 2] = 1.0
             rays = np.zeros((K.height, K.width, 6), dtype=np.float32)
             rays[..., 3:] = dirs
-            entry = _RayEntry(dirs=dirs, rays=o3d.core.Tensor(rays), dir_norm=np.linalg.norm(dirs, axis=-1))
+            entry = _RayEntry(
+                dirs=dirs,
+                rays=o3d.core.Tensor(rays),
+                inv_norm=(1.0 / np.linalg.norm(dirs, axis=-1)).reshape(-1).astype(np.float32),
+                dx=np.ascontiguousarray(dirs[..., 0].reshape(-1)),
+                dy=np.ascontiguousarray(dirs[..., 1].reshape(-1)),
+            )
             self._rays[K] = entry
         return entry
 
@@ -142,12 +150,12 @@ class Renderer:
         noise: DepthNoise | None = None,
         rng: np.random.Generator | None = None,
         light: Light = Light(),
-        with_normals: bool = True,
+        with_normals: bool = False,
     ) -> RGBDFrame:
         """Render ``objects`` seen by a camera at ``T_world_cam`` (OpenCV frame).
 
         With ``noise`` the depth image is corrupted by the sensor model (needs ``rng``);
-        colours and segmentation stay noise-free.
+        colours and segmentation stay noise-free. ``with_normals`` adds camera-frame normals.
         """
         import open3d as o3d
 
@@ -165,64 +173,77 @@ class Renderer:
                 raise VilError(f"scene object {obj.name!r}: instance_id must be >= 1 (0 is background)")
             e = self._mesh_entry(obj.mesh)
             T_cam_obj = T_cam_world @ np.asarray(obj.T_world_obj, dtype=np.float64)
-            R = T_cam_obj[:3, :3].astype(np.float32)
-            t = T_cam_obj[:3, 3].astype(np.float32)
-            v_cam = e.vertices @ R.T
-            v_cam += t
-            scene.add_triangles(o3d.core.Tensor(v_cam), e.faces_tensor)
+            scene.add_triangles(o3d.core.Tensor(_transform(e.vertices, T_cam_obj)), e.faces_tensor)
             entries.append(e)
             poses_cam.append(T_cam_obj)
 
         ans = scene.cast_rays(ray.rays, nthreads=self.nthreads)
-        t_hit = ans["t_hit"].numpy()
-        geom = ans["geometry_ids"].numpy()
+        n_px = H * W
+        t_hit = ans["t_hit"].numpy().reshape(n_px)
         hit = np.isfinite(t_hit)
-        depth = np.where(hit, t_hit, 0.0).astype(np.float32)
+        depth = np.where(hit, t_hit, np.float32(0.0))
 
         n_obj = len(objects)
-        # Per-geometry lookup tables; index n_obj is the "no hit" slot.
-        gidx = np.where(hit, geom, n_obj).astype(np.intp)
+        # Per-geometry lookup tables; slot n_obj is "nothing hit" (Open3D's invalid id is 2^32-1).
+        gidx = np.minimum(ans["geometry_ids"].numpy().reshape(n_px), n_obj).astype(np.intp)
         ids = np.zeros(n_obj + 1, dtype=np.int32)
-        base = np.zeros((n_obj + 1, 3), dtype=np.float32)
+        base = np.empty((n_obj + 1, 3), dtype=np.float32)
         for i, obj in enumerate(objects):
             ids[i] = obj.instance_id
             base[i] = np.asarray(obj.color, dtype=np.float32) / 255.0
-        seg = ids[gidx]
+        base[n_obj] = np.asarray(self.background, dtype=np.float32) / 255.0
+        seg = ids.take(gidx)
 
-        normals = ans["primitive_normals"].numpy()
+        normals = ans["primitive_normals"].numpy().reshape(n_px, 3)
         if self.smooth_normals:
-            normals = self._smooth(normals, ans, gidx, entries, poses_cam, hit)
-        # Face the camera: a ray hitting a back face sees the flipped normal.
-        facing = np.einsum("hwc,hwc->hw", normals, ray.dirs)
-        normals = np.where((facing > 0)[..., None], -normals, normals)
-        normals[~hit] = 0.0
+            normals = self._smooth(normals, ans, gidx, entries, poses_cam)
+        dirs = ray.dirs.reshape(n_px, 3)
+        # A ray hitting a back face sees the flipped normal: sign = -sign(n . d).
+        facing = normals[:, 0] * ray.dx
+        facing += normals[:, 1] * ray.dy
+        facing += normals[:, 2]  # the ray direction's z is 1
+        sign = np.where(facing > 0, np.float32(-1.0), np.float32(1.0))
+        cos_inc = np.abs(facing) * ray.inv_norm  # cosine between the normal and the viewing ray
 
-        albedo = base[gidx]
+        albedo = base.take(gidx, axis=0)
         for i, obj in enumerate(objects):
             if obj.texture is None:
                 continue
-            m = gidx == i
-            if not m.any():
+            idx = np.flatnonzero(gidx == i)
+            if len(idx) == 0:
                 continue
-            p_cam = ray.dirs[m] * depth[m][:, None]
+            p_cam = dirs.take(idx, axis=0)
+            p_cam *= depth.take(idx)[:, None]
             T_obj_cam = invert_T(poses_cam[i])
-            p_obj = p_cam @ T_obj_cam[:3, :3].T.astype(np.float32) + T_obj_cam[:3, 3].astype(np.float32)
-            albedo[m] = obj.texture.colors(p_obj)
+            albedo[idx] = obj.texture.colors(_transform(p_cam, T_obj_cam))
 
         l_cam = T_cam_world[:3, :3] @ np.asarray(light.direction_world, dtype=np.float64)
         l_cam = (l_cam / np.linalg.norm(l_cam)).astype(np.float32)
-        lambert = np.clip(normals @ l_cam, 0.0, None)
-        shade = light.ambient + light.diffuse * lambert
+        lambert = normals[:, 0] * l_cam[0]
+        lambert += normals[:, 1] * l_cam[1]
+        lambert += normals[:, 2] * l_cam[2]
+        lambert *= sign
+        np.maximum(lambert, 0.0, out=lambert)
+        shade = np.float32(light.ambient) + np.float32(light.diffuse) * lambert
         if light.headlight > 0:
-            shade += light.headlight * np.clip(-facing / ray.dir_norm, 0.0, None)
-        rgb_f = albedo * shade[..., None]
-        rgb = np.clip(rgb_f * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        rgb[~hit] = np.asarray(self.background, dtype=np.uint8)
+            shade += np.float32(light.headlight) * cos_inc
+        shade = np.where(hit, shade * np.float32(255.0), np.float32(255.0))
+        albedo *= shade[:, None]
+        albedo += np.float32(0.5)
+        np.minimum(albedo, np.float32(255.0), out=albedo)
+        rgb = albedo.astype(np.uint8).reshape(H, W, 3)
+        depth = depth.reshape(H, W)
 
+        normals_out = None
+        if with_normals:
+            normals_out = (normals * sign[:, None]).reshape(H, W, 3)
+            normals_out[~hit.reshape(H, W)] = 0.0
         if noise is not None:
             assert rng is not None
-            depth = apply_depth_noise(depth, normals, intrinsics, noise, rng)
-        return RGBDFrame(rgb=rgb, depth=depth, seg=seg, normals=normals if with_normals else None)
+            depth = apply_depth_noise(
+                depth, None, intrinsics, noise, rng, cos_incidence=np.where(hit, cos_inc, 1.0).reshape(H, W)
+            )
+        return RGBDFrame(rgb=rgb, depth=depth, seg=seg.reshape(H, W), normals=normals_out)
 
     @staticmethod
     def _smooth(
@@ -231,22 +252,34 @@ class Renderer:
         gidx: np.ndarray,
         entries: list[_MeshEntry],
         poses_cam: list[np.ndarray],
-        hit: np.ndarray,
     ) -> np.ndarray:
-        prim = ans["primitive_ids"].numpy()
-        uv = ans["primitive_uvs"].numpy()
+        prim = ans["primitive_ids"].numpy().reshape(-1)
+        uv = ans["primitive_uvs"].numpy().reshape(-1, 2)
         out = face_normals.copy()
         for i, e in enumerate(entries):
-            m = gidx == i
-            if not m.any():
+            m = np.flatnonzero(gidx == i)
+            if len(m) == 0:
                 continue
-            vn = np.asarray(e.mesh.vertex_normals, dtype=np.float32) @ poses_cam[i][:3, :3].T.astype(np.float32)
+            R = np.eye(4)
+            R[:3, :3] = poses_cam[i][:3, :3]
+            vn = _transform(np.asarray(e.mesh.vertex_normals, dtype=np.float32), R)
             tri = e.faces[prim[m]]
             a, b = uv[m][:, 0:1], uv[m][:, 1:2]
             n = (1.0 - a - b) * vn[tri[:, 0]] + a * vn[tri[:, 1]] + b * vn[tri[:, 2]]
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
             out[m] = n
         return out
+
+
+def _transform(p: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` float32 points moved by ``T``, by columns: a BLAS call for a 3x3 product costs
+    more than the arithmetic (thread wake-up) on a busy machine."""
+    R = T[:3, :3].astype(np.float32)
+    out = p[:, 0:1] * R[:, 0]
+    out += p[:, 1:2] * R[:, 1]
+    out += p[:, 2:3] * R[:, 2]
+    out += T[:3, 3].astype(np.float32)
+    return out
 
 
 def render_rgbd(
@@ -257,7 +290,10 @@ def render_rgbd(
     rng: np.random.Generator | None = None,
     light: Light = Light(),
     renderer: Renderer | None = None,
+    with_normals: bool = False,
 ) -> RGBDFrame:
     """Render one RGB-D frame (see ``Renderer.render``). Pass a long-lived ``renderer`` when
     rendering many frames so meshes and rays are cached between frames."""
-    return (renderer or Renderer()).render(objects, intrinsics, T_world_cam, noise=noise, rng=rng, light=light)
+    return (renderer or Renderer()).render(
+        objects, intrinsics, T_world_cam, noise=noise, rng=rng, light=light, with_normals=with_normals
+    )

@@ -6,6 +6,7 @@ A texture maps hit points in its object's frame ``(N, 3)`` (metres) to linear RG
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -38,8 +39,9 @@ class CheckerTexture:
 
 @dataclass(frozen=True)
 class WoodTexture:
-    """Wood grain for a table top: rings around an axis parallel to the object's x axis, bent by a
-    few fixed sinusoids so the rings look like planks of grain, plus plank seams along x."""
+    """Wood grain for a table top, in the object's x-y plane: plank seams along x, rings around
+    an axis parallel to x bent by a few fixed sinusoids, a fine grain. The pattern is baked once
+    into a periodic raster (``tile_m`` square at ``resolution_m``), so a lookup costs one gather."""
 
     light: tuple[int, int, int] = (196, 152, 104)
     dark: tuple[int, int, int] = (140, 96, 58)
@@ -47,23 +49,40 @@ class WoodTexture:
     plank_width_m: float = 0.15
     seam_width_m: float = 0.0025
     phase: float = 0.0
+    tile_m: float = 2.0
+    resolution_m: float = 0.002
 
-    def colors(self, points_obj: np.ndarray) -> np.ndarray:
-        x = points_obj[:, 0].astype(np.float32)
-        y = points_obj[:, 1].astype(np.float32)
+    def analytic(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The wood colour in ``[0, 1]`` at plane coordinates ``x``, ``y`` (same shape) -> (..., 3)."""
+        x = np.asarray(x, dtype=np.float32)
+        y = np.asarray(y, dtype=np.float32)
         plank = np.floor(y / self.plank_width_m)
         # Each plank gets its own ring centre so neighbouring planks do not line up.
         offset = np.sin(plank * 12.9898 + self.phase) * 0.6
         wobble = 0.010 * np.sin(x * 9.0 + plank * 1.7) + 0.004 * np.sin(x * 31.0 + 0.5 * plank)
         r = np.abs(y - (plank + 0.5) * self.plank_width_m + offset * self.plank_width_m + wobble)
-        rings = 0.5 + 0.5 * np.sin(2.0 * np.pi * r / self.ring_spacing_m)
-        rings = rings**3
+        rings = (0.5 + 0.5 * np.sin(2.0 * np.pi * r / self.ring_spacing_m)) ** 3
         fine = 0.5 + 0.5 * np.sin(x * 70.0 + 40.0 * wobble + 3.0 * np.sin(y * 23.0))
-        t = np.clip(0.8 * rings + 0.2 * fine, 0.0, 1.0)[:, None]
+        t = np.clip(0.8 * rings + 0.2 * fine, 0.0, 1.0)[..., None]
         col = (1.0 - t) * _rgb01(self.light) + t * _rgb01(self.dark)
-        in_plank = y - plank * self.plank_width_m
-        seam = (in_plank < self.seam_width_m)[:, None]
-        return np.where(seam, col * 0.55, col)
+        seam = (y - plank * self.plank_width_m < self.seam_width_m)[..., None]
+        return np.where(seam, col * 0.55, col).astype(np.float32)
+
+    def colors(self, points_obj: np.ndarray) -> np.ndarray:
+        raster = _baked_wood(self)
+        n = raster.shape[0]
+        # Shift by whole tiles so truncation equals floor (coordinates within +-100 tiles).
+        shift = np.float32(100 * n)
+        ij = (points_obj[:, :2] * np.float32(1.0 / self.resolution_m) + shift).astype(np.int32) % n
+        return raster.reshape(-1, 3)[ij[:, 1] * n + ij[:, 0]]
+
+
+@functools.lru_cache(maxsize=8)
+def _baked_wood(tex: WoodTexture) -> np.ndarray:
+    n = int(round(tex.tile_m / tex.resolution_m))
+    c = (np.arange(n, dtype=np.float32) + 0.5) * np.float32(tex.resolution_m)
+    x, y = np.meshgrid(c, c, indexing="xy")
+    return np.ascontiguousarray(tex.analytic(x, y))
 
 
 @dataclass(frozen=True)
