@@ -553,6 +553,6 @@ def write_frame(
         if rgb_format == "jpg":
             im.save(tmp, format="JPEG", quality=jpeg_quality, subsampling=0)
         else:
-            im.save(tmp, format="PNG", optimize=True)
+            im.save(tmp, format="PNG", compress_level=6)
     with atomic_path(root / DEPTH_DIR / f"{name}.png") as tmp:
-        Image.fromarray(depth_to_uint16(depth_m, depth_scale)).save(tmp, format="PNG", optimize=True)
+        Image.fromarray(depth_to_uint16(depth_m, depth_scale)).save(tmp, format="PNG", compress_level=6)
