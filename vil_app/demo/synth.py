@@ -63,6 +63,21 @@ RESOLUTIONS: dict[str, Callable[[], Intrinsics]] = {
 }
 
 
+def resolve_intrinsics(resolution: str) -> Intrinsics:
+    """Intrinsics for ``WxH``: the Azure Kinect NFOV presets, or any size with their 10:9 aspect
+    (the binned preset scaled, e.g. ``160x144`` for fast tests)."""
+    if resolution in RESOLUTIONS:
+        return RESOLUTIONS[resolution]()
+    try:
+        w, h = (int(v) for v in resolution.lower().split("x"))
+    except ValueError:
+        w = h = 0
+    if w <= 0 or h <= 0 or w * 288 != h * 320:
+        raise VilError(f"resolution {resolution!r} must be WxH with the NFOV aspect 10:9 "
+                       f"(e.g. {', '.join(RESOLUTIONS)}, 160x144)")
+    return Intrinsics.azure_kinect_nfov_binned().scaled(w / 320.0)
+
+
 @dataclass(frozen=True)
 class SynthConfig:
     """Settings of ``vil-app synth-demo`` (defaults give a bundled-demo-like recording)."""
@@ -577,9 +592,7 @@ def generate_demo(cfg: SynthConfig, out: Path, progress: bool = False) -> SynthR
     import time
 
     t0 = time.perf_counter()
-    if cfg.resolution not in RESOLUTIONS:
-        raise VilError(f"unknown resolution {cfg.resolution!r}; use one of {', '.join(RESOLUTIONS)}")
-    K = RESOLUTIONS[cfg.resolution]()
+    K = resolve_intrinsics(cfg.resolution)
     plan = plan_demo(cfg)
     task: SynthTask = plan["task"]
     out = Path(out)
