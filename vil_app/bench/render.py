@@ -9,6 +9,7 @@ separately. Cases: Azure Kinect NFOV 640x576 and binned 320x288, each without an
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,16 +83,20 @@ def _time_case(renderer: Renderer, scene: BenchScene, poser: HandPoser, K: Intri
                noise: DepthNoise | None, frames: int, seed: int) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     render_ms: list[float] = []
+    cpu_ms: list[float] = []
     hand_ms: list[float] = []
     for i in range(frames + 1):
         t0 = time.perf_counter()
         hand = SceneObject("hand", poser.mesh(i), np.eye(4), color=(224, 172, 140), instance_id=9)
         t1 = time.perf_counter()
+        c1 = time.process_time()
         renderer.render((*scene.static_objects, hand), K, scene.T_world_cam, noise=noise, rng=rng)
         t2 = time.perf_counter()
+        c2 = time.process_time()
         if i > 0:  # frame 0 warms the caches (rays, meshes)
             hand_ms.append((t1 - t0) * 1e3)
             render_ms.append((t2 - t1) * 1e3)
+            cpu_ms.append((c2 - c1) * 1e3)
     r = np.asarray(render_ms)
     return {
         "resolution": f"{K.width}x{K.height}",
@@ -101,6 +106,7 @@ def _time_case(renderer: Renderer, scene: BenchScene, poser: HandPoser, K: Intri
         "median_ms": float(np.median(r)),
         "min_ms": float(r.min()),
         "max_ms": float(r.max()),
+        "cpu_median_ms": float(np.median(cpu_ms)),
         "hand_mesh_median_ms": float(np.median(hand_ms)),
     }
 
@@ -111,6 +117,7 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
     from rich.table import Table
 
     frames = 3 if quick else max(int(trials), 1)
+    load_before = os.getloadavg()[0]
     scene, poser = table_scene(seed)
     renderer = Renderer()
     cases = []
@@ -118,13 +125,16 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
         for noise in (None, DepthNoise()):
             cases.append(_time_case(renderer, scene, poser, K, noise, frames, seed))
 
+    load_after = os.getloadavg()[0]
     table = Table(title=f"RGB-D render time per frame (table + mug + bowl + bottle + hand of "
-                        f"{scene.hand_triangles} triangles; target {TARGET_MS:.0f} ms at 640x576)")
-    for col in ("resolution", "noise", "frames", "mean ms", "median ms", "min ms", "max ms", "hand mesh ms"):
+                        f"{scene.hand_triangles} triangles; ms; target {TARGET_MS:.0f} ms at 640x576)",
+                  caption=f"{os.cpu_count()} CPUs, load average {load_before:.1f} -> {load_after:.1f}; "
+                          "cpu = process CPU time per frame, all threads")
+    for col in ("size", "noise", "frames", "mean", "median", "min", "max", "cpu", "hand mesh"):
         table.add_column(col, justify="right")
     for c in cases:
         table.add_row(c["resolution"], "yes" if c["noise"] else "no", str(c["frames"]), f"{c['mean_ms']:.1f}",
-                      f"{c['median_ms']:.1f}", f"{c['min_ms']:.1f}", f"{c['max_ms']:.1f}",
+                      f"{c['median_ms']:.1f}", f"{c['min_ms']:.1f}", f"{c['max_ms']:.1f}", f"{c['cpu_median_ms']:.1f}",
                       f"{c['hand_mesh_median_ms']:.1f}")
     Console().print(table)
     full = [c for c in cases if c["resolution"] == "640x576"]
@@ -138,6 +148,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
         "target_ms": TARGET_MS,
         "median_ms_640x576": worst_median,
         "meets_target": bool(worst_median < TARGET_MS),
+        "cpu_count": os.cpu_count(),
+        "load_average": [load_before, load_after],
         "cases": cases,
     }
 

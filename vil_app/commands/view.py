@@ -17,17 +17,22 @@ def register(app: typer.Typer) -> None:
         grpc_port: int = typer.Option(9876, help="gRPC port that streams the recording (0 = any free port)."),
     ) -> None:
         """Open a recording in the Rerun viewer (--web: serve it on localhost and print the URL)."""
+        import signal
+        import sys
+
         from vil_app.viz.viewer import free_port, open_native, serve_web
 
         if not web:
             raise typer.Exit(open_native(file))
+        # SIGTERM must also stop the viewer process (its default would leave it orphaned).
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
         viewer = serve_web(
             file,
             host=host,
             web_port=web_port or free_port(host),
             grpc_port=grpc_port or free_port(host),
         )
-        typer.echo(f"Rerun web viewer for {file}:\n  {viewer.url}\nOpen it in a browser; Ctrl-C stops the viewer.", )
+        typer.echo(f"Rerun web viewer for {file}:\n  {viewer.url}\nOpen it in a browser; Ctrl-C stops the viewer.")
         try:
             viewer.process.wait()
         except KeyboardInterrupt:

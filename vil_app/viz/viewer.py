@@ -15,6 +15,7 @@ import urllib.parse
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 from vil_app.errors import VilError
 
@@ -117,6 +118,16 @@ def serve_web(
     proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
     viewer = WebViewer(process=proc, url=web_viewer_url(host, web_port, grpc_port))
     deadline = time.monotonic() + ready_timeout_s
+    try:
+        _wait_ready(viewer, log, host, web_port, deadline)
+    except BaseException:
+        viewer.stop()
+        raise
+    return viewer
+
+
+def _wait_ready(viewer: WebViewer, log: IO[bytes], host: str, web_port: int, deadline: float) -> None:
+    proc = viewer.process
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             log.seek(0)
@@ -125,11 +136,10 @@ def serve_web(
         try:
             with urllib.request.urlopen(f"http://{host}:{web_port}/", timeout=2) as r:
                 if r.status == 200:
-                    return viewer
+                    return
         except OSError:
             time.sleep(0.25)
-    viewer.stop()
-    raise VilError(f"the rerun web viewer did not answer on http://{host}:{web_port}/ within {ready_timeout_s:.0f} s")
+    raise VilError(f"the rerun web viewer did not answer on http://{host}:{web_port}/ in time")
 
 
 def has_display() -> bool:
