@@ -39,7 +39,13 @@ class ObjectInstance:
 
     def part_labels(self, points: np.ndarray) -> np.ndarray:
         """Semantic part name (e.g. ``handle``/``rim``/``body``) of each ``(N, 3)`` point in the
-        canonical frame, from the category's part model; ``"none"`` far from the object."""
+        canonical frame, from the category's part model; ``"none"`` far from the object.
+        An imported mesh without a category has the single part ``"object"``."""
+        if self.category not in CATEGORIES:
+            from vil_app.objects.procedural import NONE_DISTANCE, surface_distance
+
+            near = surface_distance(self.mesh, np.asarray(points, dtype=np.float64)) <= NONE_DISTANCE
+            return np.where(near, "object", "none")
         return CATEGORIES.get(self.category)().part_labels(self, np.asarray(points, dtype=np.float64))
 
 
