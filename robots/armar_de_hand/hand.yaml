@@ -64,6 +64,8 @@ fingers:
     width: 0.02
     thickness: 0.018
     closed_angles: [1.2, 1.0]
+preshape: {fingers: 0.0, thumb: 0.35, note: 'actuator values of the hand during the approach (grasp trials):
+    fingers open, thumb raised towards the palm normal'}
 actuators: {fingers: 'index/middle/ring/little, 3 joints each, joint = value * closed_angle, value in
     [0, 1]', thumb: '2 thumb joints, joint = value * closed_angle, value in [0, 1]'}
 closing_volume:

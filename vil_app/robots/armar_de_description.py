@@ -209,7 +209,8 @@ def hand_keypoints(side: str = "right", h: HandSpec = HAND) -> dict[str, list[fl
 # Where an object of a given width (along the closing axis, +y) sits when the hand closes on it,
 # right hand. Thin objects are pinched between the thumb tip and the index/middle tips; wide
 # objects are wrapped in a power grasp against the palm. From the finger kinematics (planar FK
-# of the coupled closing), checked by closing the simulated hand on boxes (tests/sim).
+# of the coupled closing); the simulated reference grasps (vil_app/sim/reference_grasps.py)
+# found the mug-rim pinch about 1 cm closer to the palm along y than this table says.
 GRASP_CENTRE_BY_WIDTH: tuple[tuple[float, float, float, float], ...] = (
     (0.005, 0.012, 0.024, 0.045),
     (0.02, 0.008, 0.018, 0.04),
@@ -263,6 +264,12 @@ def hand_yaml(h: HandSpec = HAND) -> dict:
                 "thickness": h.finger_thickness,
                 "closed_angles": list(h.thumb_limits),
             }
+        },
+        "preshape": {
+            "fingers": 0.0,
+            "thumb": 0.35,
+            "note": "actuator values of the hand during the approach (grasp trials): fingers open, "
+            "thumb raised towards the palm normal",
         },
         "actuators": {
             "fingers": "index/middle/ring/little, 3 joints each, joint = value * closed_angle, value in [0, 1]",

@@ -58,8 +58,9 @@ class Link:
     def inertial(self) -> tuple[np.ndarray, np.ndarray]:
         """(centre of mass, inertia about it in the link frame), mass split by shape volume."""
         if not self.shapes:
-            # a massless-looking frame link still gets a small sphere of inertia
-            r = 0.01
+            # a frame link without shapes gets the inertia of a 5 cm sphere (virtual joints need
+            # inertia comparable to the links they carry to stay numerically stable)
+            r = 0.05
             return np.zeros(3), np.eye(3) * 0.4 * self.mass * r * r
         vols = np.array([s.volume() for s in self.shapes])
         ms = self.mass * vols / vols.sum()

@@ -1,0 +1,310 @@
+"""Simulated grasp trials with the floating ARMAR-DE hand (ACRONYM / 6-DOF GraspNet style).
+
+The object floats with gravity off until the hand has closed, then gravity is switched on. We do
+not put it on a table: grasp candidates on the canonical object are tested from every approach
+direction (the learned grasp distribution is in the object frame), and a support surface would
+reject grasps from below for reasons that have nothing to do with the grasp. Reachability over a
+table is the execution stage's job (IK).
+
+Sequence: hand open at a pre-grasp offset along -approach -> approach -> close -> gravity on ->
+lift 0.15 m -> shake (translation and rotation cycles) -> hold. Success: the object is still in
+the hand, drift of the palm-to-object pose below 2 cm / 15 deg.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from vil_app.errors import VilError
+from vil_app.geometry.se3 import invert_T, make_T, rotation_angle_deg, rotvec_to_matrix
+from vil_app.objects.base import ObjectInstance
+from vil_app.sim.hand import FloatingHand
+from vil_app.sim.scene import PhysicsConfig, T_from_pose, add_mesh_actor, make_scene, pose_from_T, rigid_body
+
+Reason = Literal[
+    "success",
+    "collision_at_approach",
+    "no_contact",
+    "slipped_during_lift",
+    "dropped_during_shake",
+    "dropped_during_hold",
+]
+
+
+@dataclass(frozen=True)
+class GraspTrialConfig:
+    """Timings and thresholds of one grasp trial (defaults follow REFERENCE.md 7)."""
+
+    side: str = "right"
+    pregrasp_offset: float = 0.08  # m back along the approach axis
+    preshape_fingers: float = 0.0  # actuator values of the open hand during the approach
+    preshape_thumb: float = 0.35  # thumb raised towards the palm normal (fits inside a mug)
+    approach_time: float = 0.35  # s
+    close_time: float = 0.45  # s, actuator ramp 0 -> squeeze
+    squeeze: float = 1.0  # final actuator value (beyond contact: the fingers press)
+    settle_time: float = 0.15  # s after closing, gravity still off
+    lift_height: float = 0.15  # m, world +z
+    lift_time: float = 0.5  # s
+    shake_cycles: int = 3
+    shake_frequency: float = 2.0  # Hz
+    shake_translation: float = 0.04  # m amplitude
+    shake_rotation_deg: float = 20.0  # amplitude
+    hold_time: float = 0.4  # s
+    approach_move_tol: float = 0.006  # m: the object pushed this far while approaching = collision
+    drift_translation: float = 0.02  # m
+    drift_rotation_deg: float = 15.0
+    object_height: float = 0.6  # world z of the floating object's frame
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+
+
+@dataclass(frozen=True)
+class SimTrace:
+    """Poses sampled during a trial, for Rerun (``sim_time`` timeline)."""
+
+    times: np.ndarray  # (T,)
+    T_world_palm: np.ndarray  # (T, 4, 4)
+    T_world_obj: np.ndarray  # (T, 4, 4)
+    finger_q: np.ndarray  # (T, 14)
+    link_poses: dict[str, np.ndarray]  # link name -> (T, 4, 4)
+    phase: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class GraspTrialResult:
+    success: bool
+    reason: str
+    drift_translation: float  # m, palm-to-object change since closing
+    drift_rotation_deg: float
+    contact_links: tuple[str, ...]  # hand links touching the object after closing
+    sim_time: float
+    wall_time: float
+    steps: int
+    trace: SimTrace | None = None
+
+
+def _drift(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), float(rotation_angle_deg(T_a[:3, :3], T_b[:3, :3]))
+
+
+def _min_jerk(s: float) -> float:
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+class GraspTrialWorld:
+    """The floating hand and one object. The collision geometry (CoACD) is prepared once; each
+    trial runs in a freshly built scene (about 20 ms) because PhysX keeps contact and solver
+    caches across teleports, which made re-used scenes give slightly different results for the
+    same trial: a fresh scene makes a trial a pure function of (object, pose, config, seed)."""
+
+    def __init__(self, obj: ObjectInstance, cfg: GraspTrialConfig = GraspTrialConfig()) -> None:
+        self.cfg = cfg
+        self.obj = obj
+        self.T_world_obj0 = make_T(t=[0.0, 0.0, cfg.object_height])
+        self._build()
+
+    def _build(self) -> None:
+        cfg = self.cfg
+        self.scene = make_scene(cfg.physics)
+        self.hand = FloatingHand(self.scene, cfg.side, cfg.physics)
+        self.actor = add_mesh_actor(self.scene, self.obj.mesh, "object", self.T_world_obj0, cfg.physics)
+        self.body = rigid_body(self.actor)
+        self.dt = self.scene.get_timestep()
+
+    # ---- helpers -------------------------------------------------------------------------
+    def _T_obj(self) -> np.ndarray:
+        return T_from_pose(self.actor.pose)
+
+    def contact_links(self, max_separation: float = 0.002) -> tuple[str, ...]:
+        names = set()
+        for c in self.scene.get_contacts():
+            ents = [b.entity.name for b in c.bodies]
+            if "object" not in ents:
+                continue
+            other = ents[1] if ents[0] == "object" else ents[0]
+            if other in self.hand.hand_link_names and any(p.separation < max_separation for p in c.points):
+                names.add(other)
+        return tuple(sorted(names))
+
+    def run(self, T_obj_hand: np.ndarray, seed: int = 0, record: bool = False) -> GraspTrialResult:
+        """One trial of the hand pose ``T_obj_hand`` (hand frame -> object frame)."""
+        cfg = self.cfg
+        t_wall = time.perf_counter()
+        rng = np.random.default_rng(seed)
+        T_obj_hand = np.asarray(T_obj_hand, dtype=np.float64)
+        if T_obj_hand.shape != (4, 4):
+            raise VilError(f"T_obj_hand must be 4x4, got {T_obj_hand.shape}")
+        T_world_grasp = self.T_world_obj0 @ T_obj_hand
+        self._build()
+        self.actor.set_pose(pose_from_T(self.T_world_obj0))
+        self.body.set_linear_velocity(np.zeros(3))
+        self.body.set_angular_velocity(np.zeros(3))
+        self.body.set_disable_gravity(True)
+        pre = np.array([0.0, 0.0, -cfg.pregrasp_offset, 0.0, 0.0, 0.0])
+        self.hand.reset(T_world_grasp, pre)
+        self.hand.fingers.set(cfg.preshape_fingers, cfg.preshape_thumb)
+        self.hand.articulation.set_qpos(self.hand.preshape_qpos(pre, cfg.preshape_fingers, cfg.preshape_thumb))
+
+        steps = 0
+        trace: dict[str, list] = {"t": [], "palm": [], "obj": [], "q": [], "phase": [], "links": []}
+        link_list = self.hand.hand_links
+
+        def step(n: int, phase: str) -> None:
+            nonlocal steps
+            for _ in range(n):
+                self.scene.step()
+                steps += 1
+                if record and steps % 4 == 0:
+                    trace["t"].append(steps * self.dt)
+                    trace["palm"].append(self.hand.T_world_palm())
+                    trace["obj"].append(self._T_obj())
+                    trace["q"].append(self.hand.finger_qpos())
+                    trace["phase"].append(phase)
+                    trace["links"].append([T_from_pose(l.entity_pose) for l in link_list])
+
+        def finish(reason: str, drift: tuple[float, float] = (float("nan"), float("nan")), contacts: tuple[str, ...] = ()) -> GraspTrialResult:
+            tr = None
+            if record and trace["t"]:
+                links = np.array(trace["links"])
+                tr = SimTrace(
+                    np.array(trace["t"]),
+                    np.array(trace["palm"]),
+                    np.array(trace["obj"]),
+                    np.array(trace["q"]),
+                    {l.name: links[:, i] for i, l in enumerate(link_list)},
+                    tuple(trace["phase"]),
+                )
+            return GraspTrialResult(reason == "success", reason, drift[0], drift[1], contacts, steps * self.dt, time.perf_counter() - t_wall, steps, tr)
+
+        n_app = max(1, int(round(cfg.approach_time / self.dt)))
+        for i in range(n_app):
+            s = _min_jerk((i + 1) / n_app)
+            self.hand.set_float_target(pre * (1.0 - s))
+            step(1, "approach")
+        step(int(0.05 / self.dt), "approach")
+        moved = np.linalg.norm(self._T_obj()[:3, 3] - self.T_world_obj0[:3, 3])
+        if moved > cfg.approach_move_tol:
+            return finish("collision_at_approach")
+
+        n_close = max(1, int(round(cfg.close_time / self.dt)))
+        for i in range(n_close):
+            s = (i + 1) / n_close
+            self.hand.fingers.set(
+                cfg.preshape_fingers + (cfg.squeeze - cfg.preshape_fingers) * s,
+                cfg.preshape_thumb + (cfg.squeeze - cfg.preshape_thumb) * s,
+            )
+            step(1, "close")
+        step(int(cfg.settle_time / self.dt), "close")
+        contacts = self.contact_links()
+        T_palm_obj_ref = invert_T(self.hand.T_world_palm()) @ self._T_obj()
+        self.body.set_disable_gravity(False)
+        self.body.wake_up()
+
+        def drift() -> tuple[float, float]:
+            return _drift(invert_T(self.hand.T_world_palm()) @ self._T_obj(), T_palm_obj_ref)
+
+        def failed(d: tuple[float, float]) -> bool:
+            return d[0] > cfg.drift_translation or d[1] > cfg.drift_rotation_deg
+
+        n_lift = max(1, int(round(cfg.lift_time / self.dt)))
+        for i in range(n_lift):
+            s = _min_jerk((i + 1) / n_lift)
+            T = T_world_grasp.copy()
+            T[2, 3] += cfg.lift_height * s
+            self.hand.set_float_target(self.hand.offset_for(T))
+            step(1, "lift")
+        step(int(0.1 / self.dt), "lift")
+        d = drift()
+        if failed(d):
+            return finish("no_contact" if not contacts else "slipped_during_lift", d, contacts)
+
+        T_lifted = T_world_grasp.copy()
+        T_lifted[2, 3] += cfg.lift_height
+        trans_dir = rng.normal(size=3)
+        trans_dir /= np.linalg.norm(trans_dir)
+        rot_axis = rng.normal(size=3)
+        rot_axis /= np.linalg.norm(rot_axis)
+        n_shake = int(round(cfg.shake_cycles / cfg.shake_frequency / self.dt))
+        amp_r = np.radians(cfg.shake_rotation_deg)
+        for i in range(n_shake):
+            t = (i + 1) * self.dt
+            w = np.sin(2 * np.pi * cfg.shake_frequency * t)
+            # alternate cycles between translating and rotating
+            cycle = int(t * cfg.shake_frequency)
+            T = T_lifted.copy()
+            if cycle % 2 == 0:
+                T[:3, 3] += cfg.shake_translation * w * trans_dir
+            else:
+                T[:3, :3] = rotvec_to_matrix(amp_r * w * rot_axis) @ T_lifted[:3, :3]
+            self.hand.set_float_target(self.hand.offset_for(T))
+            step(1, "shake")
+        self.hand.set_float_target(self.hand.offset_for(T_lifted))
+        step(int(0.1 / self.dt), "shake")
+        d = drift()
+        if failed(d):
+            return finish("dropped_during_shake", d, contacts)
+        step(int(cfg.hold_time / self.dt), "hold")
+        d = drift()
+        if failed(d):
+            return finish("dropped_during_hold", d, contacts)
+        return finish("success", d, contacts)
+
+
+def trial_seed(seed: int, index: int) -> int:
+    """The seed of trial ``index`` in a batch (independent of how trials are split over workers)."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def run_grasp_trial(
+    obj: ObjectInstance,
+    T_obj_hand: np.ndarray,
+    cfg: GraspTrialConfig = GraspTrialConfig(),
+    seed: int = 0,
+    record: bool = False,
+) -> GraspTrialResult:
+    """One trial in a fresh scene (use ``run_grasp_trials`` or ``GraspTrialWorld`` for many)."""
+    return GraspTrialWorld(obj, cfg).run(T_obj_hand, seed, record)
+
+
+_WORKER: GraspTrialWorld | None = None
+
+
+def _worker_init(obj: ObjectInstance, cfg: GraspTrialConfig) -> None:
+    global _WORKER
+    _WORKER = GraspTrialWorld(obj, cfg)
+
+
+def _worker_run(args: tuple[int, np.ndarray, int]) -> tuple[int, GraspTrialResult]:
+    i, T, s = args
+    assert _WORKER is not None
+    return i, _WORKER.run(T, s)
+
+
+def run_grasp_trials(
+    obj: ObjectInstance,
+    poses: np.ndarray,
+    cfg: GraspTrialConfig = GraspTrialConfig(),
+    seed: int = 0,
+    workers: int = 2,
+) -> list[GraspTrialResult]:
+    """Trials of many hand poses ``(N, 4, 4)`` on one object, in ``workers`` spawned processes
+    (each builds the scene once and resets it between trials). Results are in input order and
+    do not depend on ``workers``. Callers' entry points need an ``if __name__ == "__main__":``
+    guard (spawned workers and CoACD re-import the main module)."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    jobs = [(i, poses[i], trial_seed(seed, i)) for i in range(len(poses))]
+    if workers <= 1 or len(jobs) <= 1:
+        world = GraspTrialWorld(obj, cfg)
+        return [world.run(T, s) for _, T, s in jobs]
+    # decompose once in this process so that workers only read the CoACD cache
+    GraspTrialWorld(obj, cfg)
+    ctx = mp.get_context("spawn")
+    out: list[GraspTrialResult | None] = [None] * len(jobs)
+    with ctx.Pool(workers, initializer=_worker_init, initargs=(obj, cfg)) as pool:
+        for i, res in pool.imap_unordered(_worker_run, jobs, chunksize=max(1, len(jobs) // (4 * workers))):
+            out[i] = res
+    return [r for r in out if r is not None]

@@ -1,0 +1,170 @@
+"""SAPIEN physics-only scenes: CPU PhysX, a table, objects from our meshes.
+
+Objects are convex-decomposed with CoACD (through SAPIEN's
+``add_multiple_convex_collisions_from_file(..., decomposition="coacd")``). SAPIEN caches the
+decomposition beside the mesh file, so meshes are written to ``cache_dir("coacd")`` keyed by a
+hash of the mesh; the ``.coacd.ply`` cache never lands in the source tree. CoACD runs in a spawned
+subprocess: scripts that build scenes need an ``if __name__ == "__main__":`` guard.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from vil_app.geometry.se3 import make_T, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from vil_app.paths import cache_dir
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    import sapien
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Physics settings shared by every SAPIEN scene we build."""
+
+    timestep: float = 1.0 / 240.0  # s
+    object_density: float = 1200.0  # kg/m^3 of the object's solid (shell) volume
+    object_static_friction: float = 0.9
+    object_dynamic_friction: float = 0.8
+    hand_static_friction: float = 1.2  # rubber-like finger pads
+    hand_dynamic_friction: float = 1.0
+    table_friction: float = 0.6
+    solver_position_iterations: int = 16
+    solver_velocity_iterations: int = 2
+    # CoACD settings: coarser than its defaults (about 25 s instead of 2 min for a mug on the
+    # 2-core machine) with a wall error of a few millimetres
+    coacd_threshold: float = 0.1
+    coacd_max_hulls: int = 16
+    coacd_resolution: int = 800
+    coacd_preprocess_resolution: int = 25
+    coacd_mcts_iterations: int = 40
+    coacd_mcts_max_depth: int = 2
+    coacd_mcts_nodes: int = 10
+    convex_tolerance: float = 0.03  # a mesh within 3 % of its hull volume is used as one hull
+
+
+def pose_from_T(T: np.ndarray) -> sapien.Pose:
+    T = np.asarray(T, dtype=np.float64)
+    return sapien.Pose(T[:3, 3].astype(np.float32), matrix_to_quat_wxyz(T[:3, :3]).astype(np.float32))
+
+
+def T_from_pose(p: sapien.Pose) -> np.ndarray:
+    return make_T(quat_wxyz_to_matrix(np.asarray(p.q, dtype=np.float64)), np.asarray(p.p, dtype=np.float64))
+
+
+def make_scene(cfg: PhysicsConfig = PhysicsConfig()) -> sapien.Scene:
+    """A CPU PhysX scene without a renderer (no Vulkan needed).
+
+    Uses the PGS solver: with TGS (SAPIEN's default) the drive-controlled floating hand went
+    numerically unstable when the fingers pressed a free object; PGS is stable and faster here.
+    The setting is process-wide and applies to scenes created afterwards."""
+    sapien.physx.set_scene_config(enable_tgs=False)
+    scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+    scene.set_timestep(cfg.timestep)
+    return scene
+
+
+def mesh_hash(mesh: trimesh.Trimesh) -> str:
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()[:20]
+
+
+def cached_mesh_file(mesh: trimesh.Trimesh) -> Path:
+    """The mesh written once to ``cache_dir("coacd")/<hash>.obj`` (CoACD's cache sits beside it)."""
+    path = cache_dir("coacd") / f"{mesh_hash(mesh)}.obj"
+    if not path.exists():
+        tmp = path.with_suffix(".tmp.obj")
+        mesh.export(tmp)
+        tmp.replace(path)
+    return path
+
+
+def is_nearly_convex(mesh: trimesh.Trimesh, tol: float) -> bool:
+    vol = abs(float(mesh.volume))
+    hull = float(mesh.convex_hull.volume)
+    return hull <= vol * (1.0 + tol)
+
+
+def add_mesh_actor(
+    scene: sapien.Scene,
+    mesh: trimesh.Trimesh,
+    name: str,
+    T_world_obj: np.ndarray,
+    cfg: PhysicsConfig = PhysicsConfig(),
+    kinematic: bool = False,
+) -> sapien.Entity:
+    """A dynamic rigid body from a watertight mesh: one convex hull if the mesh is (nearly)
+    convex, CoACD pieces otherwise. Mass and inertia come from the mesh volume and
+    ``cfg.object_density`` (the hulls overestimate the volume of hollow objects)."""
+    material = sapien.physx.PhysxMaterial(cfg.object_static_friction, cfg.object_dynamic_friction, 0.0)
+    path = str(cached_mesh_file(mesh))
+    b = scene.create_actor_builder()
+    if is_nearly_convex(mesh, cfg.convex_tolerance):
+        b.add_convex_collision_from_file(path, material=material, density=cfg.object_density)
+    else:
+        b.add_multiple_convex_collisions_from_file(
+            path,
+            material=material,
+            density=cfg.object_density,
+            decomposition="coacd",
+            decomposition_params={
+                "threshold": cfg.coacd_threshold,
+                "max_convex_hull": cfg.coacd_max_hulls,
+                "resolution": cfg.coacd_resolution,
+                "preprocess_resolution": cfg.coacd_preprocess_resolution,
+                "mcts_iterations": cfg.coacd_mcts_iterations,
+                "mcts_max_depth": cfg.coacd_mcts_max_depth,
+                "mcts_nodes": cfg.coacd_mcts_nodes,
+                "seed": 0,
+            },
+        )
+    mass = max(abs(float(mesh.volume)) * cfg.object_density, 1e-3)
+    com = np.asarray(mesh.center_mass, dtype=np.float64)
+    inertia = np.asarray(mesh.moment_inertia, dtype=np.float64) * cfg.object_density
+    evals, evecs = np.linalg.eigh(inertia)
+    if np.linalg.det(evecs) < 0:
+        evecs[:, 0] *= -1
+    b.set_mass_and_inertia(mass, sapien.Pose(com.astype(np.float32), matrix_to_quat_wxyz(evecs).astype(np.float32)), np.maximum(evals, 1e-7).astype(np.float32))
+    b.set_initial_pose(pose_from_T(T_world_obj))
+    if kinematic:
+        b.set_physx_body_type("kinematic")
+    entity = b.build(name=name)
+    return entity
+
+
+def add_table(
+    scene: sapien.Scene,
+    centre_xy: tuple[float, float] = (0.7, 0.0),
+    size: tuple[float, float, float] = (0.8, 1.2, 0.75),
+    cfg: PhysicsConfig = PhysicsConfig(),
+) -> sapien.Entity:
+    """A static table; ``size`` = (depth x, width y, height z); top surface at z = size[2]."""
+    material = sapien.physx.PhysxMaterial(cfg.table_friction, cfg.table_friction, 0.0)
+    b = scene.create_actor_builder()
+    half = np.array(size) / 2.0
+    b.add_box_collision(sapien.Pose([0, 0, 0]), half_size=half.tolist(), material=material)
+    b.set_initial_pose(sapien.Pose([centre_xy[0], centre_xy[1], half[2]]))
+    return b.build_static(name="table")
+
+
+def add_ground(scene: sapien.Scene, cfg: PhysicsConfig = PhysicsConfig()) -> sapien.Entity:
+    material = sapien.physx.PhysxMaterial(cfg.table_friction, cfg.table_friction, 0.0)
+    b = scene.create_actor_builder()
+    b.add_plane_collision(sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]), material=material)
+    return b.build_static(name="ground")
+
+
+def rigid_body(entity: sapien.Entity) -> sapien.physx.PhysxRigidDynamicComponent:
+    comp = entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+    if comp is None:
+        raise ValueError(f"{entity.name} has no dynamic rigid body")
+    return comp
