@@ -6,10 +6,15 @@ thousands of triangles) and casting one ray per pixel from the camera centre. Th
 are ``((u - cx) / fx, (v - cy) / fy, 1)``, so the hit distance *is* the metric depth along the
 optical axis. Colour is Lambert + ambient shading of a per-object colour or procedural texture;
 there are no shadows or reflections.
+
+Measured on the 2-core machine (table + mug + bowl + bottle, 640x576): rebuilding the scene each
+frame took 24 ms CPU per frame, against 96 ms for the alternative of keeping one scene per
+object and moving the rays into each object's frame (one full ray cast per object).
 """
 
 from __future__ import annotations
 
+import functools
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -82,6 +87,32 @@ class _RayEntry:
     dy: np.ndarray  # (H * W,) float32, y of dir
 
 
+@functools.lru_cache(maxsize=8)
+def _ray_bundle(K: Intrinsics) -> _RayEntry:
+    """One ray per pixel centre from the camera origin, direction ``((u-cx)/fx, (v-cy)/fy, 1)``;
+    cached per intrinsics (read-only arrays shared by all renderers)."""
+    import open3d as o3d
+
+    u = (np.arange(K.width, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx)
+    v = (np.arange(K.height, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy)
+    dirs = np.empty((K.height, K.width, 3), dtype=np.float32)
+    dirs[..., 0] = u[None, :]
+    dirs[..., 1] = v[:, None]
+    dirs[..., 2] = 1.0
+    rays = np.zeros((K.height, K.width, 6), dtype=np.float32)
+    rays[..., 3:] = dirs
+    entry = _RayEntry(
+        dirs=dirs,
+        rays=o3d.core.Tensor(rays),
+        inv_norm=(1.0 / np.linalg.norm(dirs, axis=-1)).reshape(-1).astype(np.float32),
+        dx=np.ascontiguousarray(dirs[..., 0].reshape(-1)),
+        dy=np.ascontiguousarray(dirs[..., 1].reshape(-1)),
+    )
+    for arr in (entry.dirs, entry.inv_norm, entry.dx, entry.dy):
+        arr.flags.writeable = False
+    return entry
+
+
 @dataclass
 class Renderer:
     """Renders RGB-D frames; caches triangle arrays per mesh and ray bundles per intrinsics.
@@ -95,7 +126,6 @@ class Renderer:
     smooth_normals: bool = False
     max_cached_meshes: int = 64
     _meshes: OrderedDict[int, _MeshEntry] = field(default_factory=OrderedDict, repr=False)
-    _rays: dict[Intrinsics, _RayEntry] = field(default_factory=dict, repr=False)
 
     def _mesh_entry(self, mesh: trimesh.Trimesh) -> _MeshEntry:
         import open3d as o3d
@@ -119,29 +149,6 @@ class Renderer:
             self._meshes.popitem(last=False)
         return entry
 
-    def _ray_entry(self, K: Intrinsics) -> _RayEntry:
-        import open3d as o3d
-
-        entry = self._rays.get(K)
-        if entry is None:
-            u = (np.arange(K.width, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx)
-            v = (np.arange(K.height, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy)
-            dirs = np.empty((K.height, K.width, 3), dtype=np.float32)
-            dirs[..., 0] = u[None, :]
-            dirs[..., 1] = v[:, None]
-            dirs[..., 2] = 1.0
-            rays = np.zeros((K.height, K.width, 6), dtype=np.float32)
-            rays[..., 3:] = dirs
-            entry = _RayEntry(
-                dirs=dirs,
-                rays=o3d.core.Tensor(rays),
-                inv_norm=(1.0 / np.linalg.norm(dirs, axis=-1)).reshape(-1).astype(np.float32),
-                dx=np.ascontiguousarray(dirs[..., 0].reshape(-1)),
-                dy=np.ascontiguousarray(dirs[..., 1].reshape(-1)),
-            )
-            self._rays[K] = entry
-        return entry
-
     def render(
         self,
         objects: list[SceneObject] | tuple[SceneObject, ...],
@@ -162,7 +169,7 @@ class Renderer:
         if noise is not None and rng is None:
             raise VilError("render_rgbd: a depth noise model needs a numpy Generator (rng=...)")
         T_cam_world = invert_T(np.asarray(T_world_cam, dtype=np.float64))
-        ray = self._ray_entry(intrinsics)
+        ray = _ray_bundle(intrinsics)
         H, W = intrinsics.height, intrinsics.width
 
         scene = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)

@@ -41,7 +41,8 @@ class CheckerTexture:
 class WoodTexture:
     """Wood grain for a table top, in the object's x-y plane: plank seams along x, rings around
     an axis parallel to x bent by a few fixed sinusoids, a fine grain. The pattern is baked once
-    into a periodic raster (``tile_m`` square at ``resolution_m``), so a lookup costs one gather."""
+    into a periodic raster (``tile_m`` square centred on the origin, at ``resolution_m``), so a
+    lookup costs one gather."""
 
     light: tuple[int, int, int] = (196, 152, 104)
     dark: tuple[int, int, int] = (140, 96, 58)
@@ -71,8 +72,9 @@ class WoodTexture:
     def colors(self, points_obj: np.ndarray) -> np.ndarray:
         raster = _baked_wood(self)
         n = raster.shape[0]
-        # Shift by whole tiles so truncation equals floor (coordinates within +-100 tiles).
-        shift = np.float32(100 * n)
+        # The raster covers [-tile/2, tile/2)^2 (the wrap seam lies outside a table centred on
+        # the origin); the shift by whole tiles makes truncation equal floor (within +-100 tiles).
+        shift = np.float32(100 * n + n // 2)
         ij = (points_obj[:, :2] * np.float32(1.0 / self.resolution_m) + shift).astype(np.int32) % n
         return raster.reshape(-1, 3)[ij[:, 1] * n + ij[:, 0]]
 
@@ -80,7 +82,7 @@ class WoodTexture:
 @functools.lru_cache(maxsize=8)
 def _baked_wood(tex: WoodTexture) -> np.ndarray:
     n = int(round(tex.tile_m / tex.resolution_m))
-    c = (np.arange(n, dtype=np.float32) + 0.5) * np.float32(tex.resolution_m)
+    c = (np.arange(n, dtype=np.float32) + 0.5 - n // 2) * np.float32(tex.resolution_m)
     x, y = np.meshgrid(c, c, indexing="xy")
     return np.ascontiguousarray(tex.analytic(x, y))
 
