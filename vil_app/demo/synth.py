@@ -288,6 +288,34 @@ def open_until_clear(
     return q
 
 
+def _palm_points(T_obj_palm: np.ndarray) -> np.ndarray:
+    T_obj_wrist = T_obj_palm @ invert_T(hh.T_wrist_palm())
+    v = np.asarray(hh.hand_mesh(np.eye(4), np.zeros(hh.N_JOINTS), with_forearm=False).vertices)
+    return v @ T_obj_wrist[:3, :3].T + T_obj_wrist[:3, 3]
+
+
+def clear_palm(T_obj_palm: np.ndarray, shape: _Shape, T_world_obj: np.ndarray, clearance: float = 0.0015,
+               table_clearance: float = 0.006) -> np.ndarray:
+    """Slide a side grasp up along the palm's x axis (<= 4 cm) until the flat hand's palm clears
+    the object by ``clearance`` and the hand stays ``table_clearance`` above the table; if no
+    slide is enough, also back the palm off along its approach axis."""
+    T = np.asarray(T_obj_palm, dtype=np.float64)
+    palm_idx = None
+    for back in np.arange(0.0, 0.0201, 0.004):
+        for up in np.arange(0.0, 0.0401, 0.004):
+            Tc = T.copy()
+            Tc[:3, 3] += T[:3, 0] * up - T[:3, 2] * back
+            pts = _palm_points(Tc)
+            if palm_idx is None:
+                # palm hull only: vertices behind the finger bases (wrist-frame y < 0.09)
+                local = pts @ Tc[:3, :3] - Tc[:3, 3] @ Tc[:3, :3]
+                palm_idx = local[:, 1] < 0.09 - 0.044
+            z_world = pts @ T_world_obj[:3, :3].T[:, 2] + T_world_obj[2, 3]
+            if shape.sdf(pts[palm_idx]).min() > clearance and z_world.min() > table_clearance:
+                return Tc
+    return Tc
+
+
 def finger_penetration(T_obj_wrist: np.ndarray, q: np.ndarray, shape: _Shape, side: hh.HandSide = "right") -> float:
     """Deepest penetration (m, >= 0) of the finger capsules into the object."""
     pts, radii = hh.capsule_samples(T_obj_wrist, q, side, per_segment=8)
@@ -411,13 +439,10 @@ def plan_demo(cfg: SynthConfig) -> dict:
     q_closed = hh.closed_shape(grasp_type)
     T_obj_wrist = T_obj_palm @ T_palm_wrist
 
-    # keep the hand above the table: lift the grasp along the palm x (vertical for side grasps)
-    hand_at_grasp = hh.hand_mesh(T_world_palm_grasp @ T_palm_wrist, hh.closed_shape(grasp_type), with_forearm=False)
-    low = float(np.asarray(hand_at_grasp.vertices)[:, 2].min())
-    if low < 0.006 and task.grasp in ("handle", "body"):
-        lift = 0.006 - low
-        T_obj_palm = T_obj_palm.copy()
-        T_obj_palm[:3, 3] += UP * lift
+    # side grasps: slide the hand up along the palm x (vertical) until the palm clears the object
+    # (e.g. a bottle's shoulder below its neck) and the hand clears the table
+    if task.grasp != "rim":
+        T_obj_palm = clear_palm(T_obj_palm, s_src, T_world_src0)
         T_world_palm_grasp = T_world_src0 @ T_obj_palm
         T_obj_wrist = T_obj_palm @ T_palm_wrist
 
@@ -428,10 +453,13 @@ def plan_demo(cfg: SynthConfig) -> dict:
     approach = T_world_palm_grasp[:3, 2]
     T_pre = T_world_palm_grasp.copy()
     T_pre[:3, 3] = T_pre[:3, 3] - approach * rng.uniform(0.07, 0.10) + UP * 0.03
-    T_rest = _frame_xz(np.array([0.0, 0.0, 1.0]) if task.grasp != "rim" else np.array([0.3, -1.0, 0.0]),
-                       np.array([0.3, 0.8, -0.4]), np.array([-0.30, -0.30, 0.12]) + rng.uniform(-0.03, 0.03, 3))
-    q_rest = hh.preshape("open") + rng.uniform(-0.05, 0.05, hh.N_JOINTS) * 0
-    q_rest = hh.clip_joints(q_rest + np.array([0, 0, 0, 0] + [0.25, 0, 0.3, 0.2] * 4))
+    # resting hand near the body: fingers forward and a little down, palm facing left-down
+    y_rest = np.array([0.85, 0.25, -0.25]) + rng.uniform(-0.1, 0.1, 3)
+    z_rest = np.array([0.0, 0.6, -0.8])
+    x_rest = np.cross(y_rest, z_rest)
+    T_rest = _frame_xz(x_rest, z_rest, np.array([-0.30, -0.28, 0.16]) + rng.uniform(-0.03, 0.03, 3))
+    q_rest = hh.clip_joints(hh.preshape("open") + np.array([0, 0, 0, 0] + [0.25, 0, 0.3, 0.2] * 4)
+                            + rng.uniform(-0.08, 0.08, hh.N_JOINTS))
 
     T_lift_obj = T_world_src0.copy()
     T_lift_obj[:3, 3] += UP * rng.uniform(0.10, 0.13)
