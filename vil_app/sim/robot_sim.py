@@ -1,0 +1,274 @@
+"""ARMAR-DE in a SAPIEN scene: table, objects, PD-tracked joint trajectories, hands, head camera.
+
+Controller: every joint has a PD drive (gains per group from the robot class); the robot's links
+have gravity disabled, i.e. an ideal gravity-compensated joint controller (ARMAR's controllers
+compensate gravity too), so the PD gains only fight contacts and inertia. The hands use the
+coupled finger drives of ``vil_app.sim.hand.HandDrive``. The base joints exist and are held by
+stiff drives (a fixed base here). Self-collision of the robot is off (no SRDF needed); the robot
+collides with the table and the objects.
+
+The head camera's RGB-D image is rendered by our ray caster from the current sim state: object
+meshes at their actor poses, the table, and the robot's links as primitive meshes (so an arm can
+occlude the scene).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from vil_app.errors import VilError
+from vil_app.geometry.se3 import invert_T, make_T
+from vil_app.motion.ik import ArmKinematics, IKConfig
+from vil_app.objects.base import ObjectInstance
+from vil_app.rendering.camera import Intrinsics
+from vil_app.rendering.raycast import RGBDFrame, Renderer, SceneObject, render_rgbd
+from vil_app.robots.armar_de import ArmarDESim
+from vil_app.sim.hand import HandDrive, set_link_material, set_no_self_collision
+from vil_app.sim.scene import PhysicsConfig, T_from_pose, add_ground, add_mesh_actor, add_table, make_scene, rigid_body
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    import sapien
+
+
+@dataclass(frozen=True)
+class RobotSceneConfig:
+    """The execution scene: robot at the world origin facing +x, a table in front."""
+
+    table_centre_xy: tuple[float, float] = (0.75, 0.0)
+    table_size: tuple[float, float, float] = (0.7, 1.2, 0.75)  # depth, width, height
+    keyframe: str = "look_at_table"
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    """Outcome of tracking a joint trajectory: the worst joint error seen and at the end."""
+
+    max_error: float  # rad (or m for prismatic joints)
+    final_error: float
+    steps: int
+
+
+class RobotSim:
+    """A SAPIEN world with ARMAR-DE, a table and objects."""
+
+    def __init__(self, cfg: RobotSceneConfig = RobotSceneConfig(), robot: ArmarDESim | None = None) -> None:
+        self.cfg = cfg
+        self.robot = robot or ArmarDESim()
+        self.rng = np.random.default_rng(cfg.seed)
+        self.scene = make_scene(cfg.physics)
+        self.dt = self.scene.get_timestep()
+        add_ground(self.scene, cfg.physics)
+        self.table = add_table(self.scene, cfg.table_centre_xy, cfg.table_size, cfg.physics)
+        self.table_top = float(cfg.table_size[2])
+        loader = self.scene.create_urdf_loader()
+        loader.fix_root_link = True
+        self.articulation = loader.load(str(self.robot.urdf_path))
+        self.articulation.set_solver_position_iterations(cfg.physics.solver_position_iterations)
+        self.links = self.articulation.get_links()
+        for link in self.links:
+            link.set_disable_gravity(True)
+        set_no_self_collision(self.links, bit=1 << 4)
+        hand_links = [l for l in self.links if "palm" in l.name or l.name.startswith("Hand")]
+        set_link_material(hand_links, sapien.physx.PhysxMaterial(cfg.physics.hand_static_friction, cfg.physics.hand_dynamic_friction, 0.0))
+        self.joints = {j.name: j for j in self.articulation.get_active_joints()}
+        self.joint_index = {j.name: i for i, j in enumerate(self.articulation.get_active_joints())}
+        for group, gains in self.robot.gains.items():
+            for name in self.robot.groups[group]:
+                self.joints[name].set_drive_properties(gains.stiffness, gains.damping, gains.force_limit, "force")
+        self.hands = {"right": HandDrive(self.articulation, "HandR_"), "left": HandDrive(self.articulation, "HandL_")}
+        self.objects: dict[str, tuple[ObjectInstance, sapien.Entity]] = {}
+        self.kinematics: dict[str, ArmKinematics] = {}
+        self.renderer = Renderer()
+        self.time = 0.0
+        self.set_configuration(self.robot.keyframe(cfg.keyframe))
+
+    # ---- state ---------------------------------------------------------------------------
+    def qpos(self) -> dict[str, float]:
+        q = self.articulation.get_qpos()
+        return {n: float(q[i]) for n, i in self.joint_index.items()}
+
+    def set_configuration(self, q: dict[str, float]) -> None:
+        """Teleport joints (others keep their value) and hold them there."""
+        full = self.articulation.get_qpos().copy()
+        for n, v in q.items():
+            full[self.joint_index[n]] = v
+        self.articulation.set_qpos(full)
+        self.articulation.set_qvel(np.zeros_like(full))
+        self.drive_to({n: float(full[i]) for n, i in self.joint_index.items() if not n.startswith("Hand")})
+
+    def drive_to(self, q: dict[str, float]) -> None:
+        for n, v in q.items():
+            self.joints[n].set_drive_target(float(v))
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.scene.step()
+        self.time += n * self.dt
+
+    def link_pose(self, link: str) -> np.ndarray:
+        for l in self.links:
+            if l.name == link:
+                return T_from_pose(l.entity_pose)
+        raise VilError(f"no link {link!r}")
+
+    # ---- objects ---------------------------------------------------------------------------
+    def add_object(self, obj: ObjectInstance, T_world_obj: np.ndarray, name: str | None = None) -> sapien.Entity:
+        name = name or obj.name
+        entity = add_mesh_actor(self.scene, obj.mesh, name, T_world_obj, self.cfg.physics)
+        self.objects[name] = (obj, entity)
+        return entity
+
+    def object_pose(self, name: str) -> np.ndarray:
+        return T_from_pose(self.objects[name][1].pose)
+
+    def settle(self, seconds: float = 0.5) -> None:
+        self.step(int(round(seconds / self.dt)))
+
+    # ---- kinematics ------------------------------------------------------------------------
+    def arm(self, side: str) -> ArmKinematics:
+        if side not in self.kinematics:
+            self.kinematics[side] = ArmKinematics(side, use_torso=True, urdf=self.robot.urdf_path)
+        return self.kinematics[side]
+
+    def chain_q(self, side: str) -> np.ndarray:
+        q = self.qpos()
+        return np.array([q[n] for n in self.arm(side).joint_names])
+
+    def look_at(self, point_world: np.ndarray, iterations: int = 4) -> dict[str, float]:
+        """Neck yaw/pitch that point the camera's optical axis at ``point_world`` (clipped to the
+        joint limits); drives the head there and returns the values."""
+        point = np.asarray(point_world, dtype=np.float64)
+        q = self.qpos()
+        yaw_lim = self.joints["Neck_1_Yaw"].get_limits()[0]
+        pitch_lim = self.joints["Neck_2_Pitch"].get_limits()[0]
+        for _ in range(iterations):
+            T = self.robot.link_poses(q)[self.robot.camera.link]
+            d_cam = invert_T(T)[:3, :3] @ (point - T[:3, 3])
+            # camera x right = -yaw direction, y down = +pitch direction
+            q["Neck_1_Yaw"] = float(np.clip(q["Neck_1_Yaw"] - np.arctan2(d_cam[0], d_cam[2]), *yaw_lim))
+            q["Neck_2_Pitch"] = float(np.clip(q["Neck_2_Pitch"] + np.arctan2(d_cam[1], d_cam[2]), *pitch_lim))
+        head = {"Neck_1_Yaw": q["Neck_1_Yaw"], "Neck_2_Pitch": q["Neck_2_Pitch"]}
+        self.drive_to(head)
+        return head
+
+    # ---- motion ----------------------------------------------------------------------------
+    def track(self, names: list[str], waypoints: np.ndarray, durations: np.ndarray) -> TrackingResult:
+        """PD-track a joint trajectory through ``waypoints`` (K, n) from the current state, each
+        segment taking ``durations[k]`` s with a minimum-jerk time law."""
+        q_now = self.qpos()
+        prev = np.array([q_now[n] for n in names])
+        max_err = 0.0
+        steps = 0
+        for target, dur in zip(np.asarray(waypoints, dtype=np.float64), np.asarray(durations, dtype=np.float64)):
+            n_steps = max(1, int(round(dur / self.dt)))
+            for i in range(n_steps):
+                s = (i + 1) / n_steps
+                s = 10 * s**3 - 15 * s**4 + 6 * s**5
+                cmd = prev + (target - prev) * s
+                self.drive_to(dict(zip(names, cmd.tolist())))
+                self.step()
+                steps += 1
+                q = self.articulation.get_qpos()
+                err = float(np.max(np.abs(np.array([q[self.joint_index[n]] for n in names]) - cmd)))
+                max_err = max(max_err, err)
+            prev = target
+        self.step(int(0.1 / self.dt))
+        q = self.articulation.get_qpos()
+        final = float(np.max(np.abs(np.array([q[self.joint_index[n]] for n in names]) - prev)))
+        return TrackingResult(max_err, final, steps)
+
+    def plan_hand_poses(self, side: str, T_world_hands: list[np.ndarray], ik_cfg: IKConfig = IKConfig()) -> np.ndarray:
+        """IK for each hand pose (world frame) with warm starts; VilError if one is unreachable."""
+        arm = self.arm(side)
+        T_world_base = self.link_pose("platform")
+        q_seed = self.chain_q(side)
+        out = []
+        for k, T in enumerate(T_world_hands):
+            T_base = invert_T(T_world_base) @ np.asarray(T, dtype=np.float64)
+            res = arm.ik(T_base, q_seed, self.rng, ik_cfg)
+            if not res.success:
+                raise VilError(
+                    f"waypoint {k} of the {side} hand is unreachable (IK error {res.pos_error * 1000:.0f} mm, "
+                    f"{res.rot_error_deg:.0f} deg) at {np.round(np.asarray(T)[:3, 3], 3).tolist()}; move the "
+                    "target closer to the robot",
+                    stage="execute",
+                )
+            out.append(res.q)
+            q_seed = res.q
+        return np.array(out)
+
+    def execute_hand_poses(self, side: str, T_world_hands: list[np.ndarray], durations: list[float] | np.ndarray) -> TrackingResult:
+        """Move the ``side`` hand through poses (IK per waypoint, warm-started, min-jerk joint
+        interpolation, PD tracking)."""
+        q = self.plan_hand_poses(side, T_world_hands)
+        return self.track(self.arm(side).joint_names, q, np.asarray(durations, dtype=np.float64))
+
+    def set_hand(self, side: str, fingers: float, thumb: float | None = None, seconds: float = 0.5) -> None:
+        """Ramp the hand's actuators to (fingers, thumb) over ``seconds``."""
+        drive = self.hands[side]
+        f0, t0 = drive.values["fingers"], drive.values["thumb"]
+        thumb = fingers if thumb is None else thumb
+        n = max(1, int(round(seconds / self.dt)))
+        for i in range(n):
+            s = (i + 1) / n
+            drive.set(f0 + (fingers - f0) * s, t0 + (thumb - t0) * s)
+            self.step()
+
+    # ---- camera ----------------------------------------------------------------------------
+    def T_world_camera(self) -> np.ndarray:
+        return self.link_pose(self.robot.camera.link)
+
+    def scene_objects(self, include_robot: bool = True) -> list[SceneObject]:
+        """Everything the head camera can see, as ray-caster objects at their current poses."""
+        objs: list[SceneObject] = []
+        sx, sy, sz = self.cfg.table_size
+        table = trimesh.creation.box([sx, sy, sz])
+        objs.append(SceneObject("table", table, T_from_pose(self.table.pose), (150, 120, 90), instance_id=1))
+        for k, (name, (obj, entity)) in enumerate(self.objects.items()):
+            objs.append(SceneObject(name, obj.mesh, T_from_pose(entity.pose), (200, 200, 210), instance_id=2 + k))
+        if include_robot:
+            rid = 2 + len(self.objects)
+            for link in self.links:
+                mesh = self.robot.link_meshes.get(link.name)
+                if mesh is None or link.name in ("head", "head_camera", "neck"):
+                    continue
+                objs.append(SceneObject(f"robot/{link.name}", mesh, T_from_pose(link.entity_pose), (90, 90, 100), instance_id=rid))
+        return objs
+
+    def render_head_camera(self, intrinsics: Intrinsics | None = None) -> RGBDFrame:
+        """RGB-D of the head camera (OpenCV frame = the ``head_camera`` link), noise-free."""
+        K = intrinsics or self.robot.camera.intrinsics
+        return render_rgbd(self.scene_objects(), K, self.T_world_camera(), renderer=self.renderer)
+
+    # ---- grasping with the robot's own hand ------------------------------------------------
+    def grasp(
+        self,
+        side: str,
+        object_name: str,
+        T_obj_hand: np.ndarray,
+        pregrasp_offset: float = 0.1,
+        lift: float = 0.15,
+        preshape_thumb: float = 0.35,
+    ) -> bool:
+        """Pre-grasp -> approach -> close -> lift with the robot's arm; True if the object is
+        lifted with the hand (its height follows the palm)."""
+        T_world_obj = self.object_pose(object_name)
+        T_grasp = T_world_obj @ np.asarray(T_obj_hand, dtype=np.float64)
+        T_pre = T_grasp @ make_T(t=[0.0, 0.0, -pregrasp_offset])
+        T_lift = T_grasp.copy()
+        T_lift[2, 3] += lift
+        self.set_hand(side, 0.0, preshape_thumb, 0.3)
+        self.execute_hand_poses(side, [T_pre], [1.5])
+        self.execute_hand_poses(side, [T_grasp], [1.0])
+        self.set_hand(side, 1.0, 1.0, 0.6)
+        z0 = self.object_pose(object_name)[2, 3]
+        self.execute_hand_poses(side, [T_lift], [1.2])
+        self.settle(0.3)
+        return bool(self.object_pose(object_name)[2, 3] - z0 > 0.7 * lift)
