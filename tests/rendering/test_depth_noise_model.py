@@ -13,7 +13,9 @@ from vil_app.rendering.raycast import Renderer, SceneObject
 K = Intrinsics.azure_kinect_nfov_binned()
 WALL = trimesh.creation.box((6.0, 6.0, 0.01))
 BALL = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
-NO_EFFECTS = DepthNoise(edge_invalid_prob=0.0, dropout_prob=0.0, quantization_m=0.0, max_incidence_deg=90.0)
+NO_EFFECTS = DepthNoise(
+    edge_invalid_prob=0.0, dropout_prob=0.0, quantization_m=0.0, max_incidence_deg=90.0
+)
 
 
 def _wall(z: float, tilt_deg: float = 0.0) -> SceneObject:
@@ -42,7 +44,12 @@ def test_axial_noise_grows_with_distance_and_matches_model() -> None:
 
 def test_noise_is_deterministic_by_seed() -> None:
     renderer = Renderer()
-    clean = renderer.render([_wall(1.2), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4), with_normals=True)
+    clean = renderer.render(
+        [_wall(1.2), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)],
+        K,
+        np.eye(4),
+        with_normals=True,
+    )
     cfg = DepthNoise(lateral_sigma_px=0.7, flying_pixel_prob=0.3)
     a = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(11))
     b = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(11))
@@ -71,13 +78,20 @@ def test_grazing_angles_become_invalid() -> None:
 
 def test_edges_dropout_range_and_quantisation() -> None:
     renderer = Renderer()
-    clean = renderer.render([_wall(1.5), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4), with_normals=True)
+    clean = renderer.render(
+        [_wall(1.5), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)],
+        K,
+        np.eye(4),
+        with_normals=True,
+    )
     cfg = DepthNoise(edge_invalid_prob=1.0, dropout_prob=0.0, max_incidence_deg=90.0)
     noisy = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(0))
     # The ball's outline (a depth jump of ~0.5 m) is invalid; its inside mostly is not.
     ball = clean.seg == 2
     inner = ball.copy()
-    inner[1:-1, 1:-1] = ball[1:-1, 1:-1] & ball[:-2, 1:-1] & ball[2:, 1:-1] & ball[1:-1, :-2] & ball[1:-1, 2:]
+    inner[1:-1, 1:-1] = (
+        ball[1:-1, 1:-1] & ball[:-2, 1:-1] & ball[2:, 1:-1] & ball[1:-1, :-2] & ball[1:-1, 2:]
+    )
     outline = ball & ~inner
     assert outline.sum() > 50
     assert (noisy[outline] == 0).all()
@@ -86,19 +100,39 @@ def test_edges_dropout_range_and_quantisation() -> None:
     valid = noisy[noisy > 0]
     np.testing.assert_allclose(valid * 1000.0, np.rint(valid * 1000.0), atol=1e-3)
 
-    drop = apply_depth_noise(clean.depth, None, K, DepthNoise(dropout_prob=0.2, edge_invalid_prob=0.0),
-                             np.random.default_rng(0))
+    drop = apply_depth_noise(
+        clean.depth,
+        None,
+        K,
+        DepthNoise(dropout_prob=0.2, edge_invalid_prob=0.0),
+        np.random.default_rng(0),
+    )
     frac = (drop[clean.depth > 0] == 0).mean()
     assert 0.17 < frac < 0.23
     near = renderer.render([_wall(0.3)], K, np.eye(4), with_normals=True)
-    assert (apply_depth_noise(near.depth, near.normals, K, DepthNoise(), np.random.default_rng(0)) == 0).all()
+    assert (
+        apply_depth_noise(near.depth, near.normals, K, DepthNoise(), np.random.default_rng(0)) == 0
+    ).all()
 
 
 def test_flying_pixels_lie_between_surfaces() -> None:
     renderer = Renderer()
-    clean = renderer.render([_wall(1.5), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)], K, np.eye(4), with_normals=True)
-    cfg = DepthNoise(edge_invalid_prob=0.0, flying_pixel_prob=1.0, dropout_prob=0.0, max_incidence_deg=90.0,
-                     quantization_m=0.0, axial_base_m=0.0, axial_quadratic_m=0.0, axial_angle_m=0.0)
+    clean = renderer.render(
+        [_wall(1.5), SceneObject("ball", BALL, make_T(t=(0, 0, 0.9)), instance_id=2)],
+        K,
+        np.eye(4),
+        with_normals=True,
+    )
+    cfg = DepthNoise(
+        edge_invalid_prob=0.0,
+        flying_pixel_prob=1.0,
+        dropout_prob=0.0,
+        max_incidence_deg=90.0,
+        quantization_m=0.0,
+        axial_base_m=0.0,
+        axial_quadratic_m=0.0,
+        axial_angle_m=0.0,
+    )
     noisy = apply_depth_noise(clean.depth, clean.normals, K, cfg, np.random.default_rng(0))
     moved = np.abs(noisy - clean.depth) > 0.01
     assert moved.sum() > 30

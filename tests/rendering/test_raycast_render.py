@@ -23,7 +23,9 @@ def sphere() -> trimesh.Trimesh:
     return trimesh.creation.icosphere(subdivisions=5, radius=R_SPHERE)
 
 
-def _sphere_scene(sphere: trimesh.Trimesh, color: tuple[int, int, int] = (200, 60, 40)) -> list[SceneObject]:
+def _sphere_scene(
+    sphere: trimesh.Trimesh, color: tuple[int, int, int] = (200, 60, 40)
+) -> list[SceneObject]:
     return [SceneObject("ball", sphere, make_T(t=(0.0, 0.0, D_SPHERE)), color=color, instance_id=7)]
 
 
@@ -38,7 +40,7 @@ def test_sphere_depth_and_mask_area(sphere: trimesh.Trimesh) -> None:
     frame = render_rgbd(_sphere_scene(sphere), K, np.eye(4))
     assert frame.rgb.shape == (K.height, K.width, 3) and frame.rgb.dtype == np.uint8
     assert frame.depth.dtype == np.float32 and frame.seg.dtype == np.int32
-    u, v = int(round(K.cx)), int(round(K.cy))
+    u, v = round(K.cx), round(K.cy)
     assert abs(frame.depth[v, u] - _analytic_depth(u, v)) < 1e-3
     assert abs(frame.depth[v, u] - (D_SPHERE - R_SPHERE)) < 2e-3
 
@@ -65,12 +67,14 @@ def test_shading_and_colours(sphere: trimesh.Trimesh) -> None:
     renderer = Renderer(background=(10, 20, 30))
     # Light from image-up (-y) and towards the camera (-z): the top of the ball is the bright side.
     light = Light(direction_world=(0.0, -1.0, -1.0), ambient=0.2, diffuse=0.8, headlight=0.0)
-    frame = renderer.render(_sphere_scene(sphere, color=(200, 60, 40)), K, np.eye(4), light=light, with_normals=True)
+    frame = renderer.render(
+        _sphere_scene(sphere, color=(200, 60, 40)), K, np.eye(4), light=light, with_normals=True
+    )
     assert tuple(frame.rgb[0, 0]) == (10, 20, 30)
-    vs, us = np.nonzero(frame.seg == 7)
-    top = frame.rgb[vs.min() + 5, int(round(K.cx))].astype(int)
-    bottom = frame.rgb[vs.max() - 5, int(round(K.cx))].astype(int)
-    centre = frame.rgb[int(round(K.cy)), int(round(K.cx))].astype(int)
+    vs, _ = np.nonzero(frame.seg == 7)
+    top = frame.rgb[vs.min() + 5, round(K.cx)].astype(int)
+    bottom = frame.rgb[vs.max() - 5, round(K.cx)].astype(int)
+    centre = frame.rgb[round(K.cy), round(K.cx)].astype(int)
     assert top.sum() > bottom.sum() + 100
     for px in (top, centre):
         assert px[0] > px[1] > 0 and px[0] > px[2]  # red stays red under white light
@@ -87,7 +91,13 @@ def test_textures_and_table_scene() -> None:
     cube = trimesh.creation.box((0.1, 0.1, 0.1))
     T_cam = look_at(np.array([0.0, -0.7, 0.8]), np.zeros(3))
     objs = [
-        SceneObject("table", table, np.eye(4), texture=CheckerTexture(0.1, (250, 250, 250), (0, 0, 0)), instance_id=1),
+        SceneObject(
+            "table",
+            table,
+            np.eye(4),
+            texture=CheckerTexture(0.1, (250, 250, 250), (0, 0, 0)),
+            instance_id=1,
+        ),
         SceneObject("cube", cube, make_T(t=(0.0, 0.0, 0.05)), color=(30, 200, 30), instance_id=2),
     ]
     frame = render_rgbd(objs, Intrinsics.azure_kinect_nfov_binned(), T_cam)
@@ -118,7 +128,7 @@ def test_pose_update_and_determinism(sphere: trimesh.Trimesh) -> None:
     moved = SceneObject("ball", sphere, make_T(t=(0.0, 0.0, D_SPHERE + 0.5)), instance_id=7)
     d_obj = renderer.render([moved], K, np.eye(4))
     d_cam = renderer.render([obj], K, make_T(t=(0.0, 0.0, -0.5)))
-    u, v = int(round(K.cx)), int(round(K.cy))
+    u, v = round(K.cx), round(K.cy)
     assert abs(d_obj.depth[v, u] - (D_SPHERE + 0.5 - R_SPHERE)) < 2e-3
     np.testing.assert_allclose(d_obj.depth, d_cam.depth, atol=1e-4)
     assert len(renderer._meshes) == 1

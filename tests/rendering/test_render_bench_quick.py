@@ -16,6 +16,8 @@ def test_bench_render_quick(tmp_path: Path) -> None:
     for c in res["cases"]:
         assert c["frames"] == 3 and 0 < c["min_ms"] <= c["median_ms"] <= c["max_ms"]
     assert 3000 <= res["hand_triangles"] <= 8000
-    assert res["median_ms_640x576"] == max(c["median_ms"] for c in res["cases"] if c["resolution"] == "640x576")
+    assert res["median_ms_640x576"] == max(
+        c["median_ms"] for c in res["cases"] if c["resolution"] == "640x576"
+    )
     path = write_results(tmp_path, suite.name, res)
     assert json.loads(path.read_text())["suite"] == "render"

@@ -18,20 +18,34 @@ from vil_app.viz.viewer import check_rrd, free_port, port_free, rerun_binary, we
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = [
-    "--no-sandbox", "--disable-quic", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--use-gl=angle", "--use-angle=swiftshader",
+    "--no-sandbox",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
 ]
 MAGENTA = (255, 0, 255)
 
 
 def _env(tmp_path: Path) -> dict[str, str]:
-    return dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"), XDG_DATA_HOME=str(tmp_path / "data"))
+    return dict(
+        os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"), XDG_DATA_HOME=str(tmp_path / "data")
+    )
 
 
 def _cli(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "vil_app.cli", *args], capture_output=True, text=True,
-                          env=env, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "vil_app.cli", *args],
+        capture_output=True,
+        check=False,
+        text=True,
+        env=env,
+        timeout=120,
+    )
 
 
 def test_bad_files_give_clear_errors(tmp_path: Path) -> None:
@@ -44,8 +58,10 @@ def test_bad_files_give_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(VilError, match="not a Rerun recording"):
         check_rrd(junk)
     env = _env(tmp_path)
-    for args, msg in (((str(tmp_path / "missing.rrd"), "--web"), "does not exist"),
-                      ((str(junk), "--web"), "not a Rerun recording")):
+    for args, msg in (
+        ((str(tmp_path / "missing.rrd"), "--web"), "does not exist"),
+        ((str(junk), "--web"), "not a Rerun recording"),
+    ):
         r = _cli("view", *args, env=env)
         assert r.returncode == 2 and msg in r.stderr, (r.returncode, r.stderr)
     assert rerun_binary().is_file()
@@ -56,13 +72,12 @@ def test_bad_files_give_clear_errors(tmp_path: Path) -> None:
 
 def _write_recording(path: Path) -> None:
     """A recording whose 3D view and rgb image are dominated by one saturated magenta."""
-    from vil_app.rendering.camera import Intrinsics
+    from vil_app.geometry.se3 import make_T
+    from vil_app.rendering.camera import Intrinsics, look_at
     from vil_app.rendering.raycast import Light, SceneObject, render_rgbd
     from vil_app.viz.blueprint import send_blueprint
     from vil_app.viz.core import close_recording, log_mesh, open_recording, set_frame
     from vil_app.viz.rgbd import log_rgbd
-    from vil_app.geometry.se3 import make_T
-    from vil_app.rendering.camera import look_at
 
     box = trimesh.creation.box((0.4, 0.4, 0.4))
     K = Intrinsics.azure_kinect_nfov_binned()
@@ -99,9 +114,22 @@ def test_web_viewer_renders_recording_in_chromium(tmp_path: Path) -> None:
     while grpc_port == web_port:
         grpc_port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "vil_app.cli", "view", str(rrd), "--web", "--web-port", str(web_port),
-         "--grpc-port", str(grpc_port)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(tmp_path),
+        [
+            sys.executable,
+            "-m",
+            "vil_app.cli",
+            "view",
+            str(rrd),
+            "--web",
+            "--web-port",
+            str(web_port),
+            "--grpc-port",
+            str(grpc_port),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=_env(tmp_path),
     )
     try:
         url = None
@@ -116,7 +144,9 @@ def test_web_viewer_renders_recording_in_chromium(tmp_path: Path) -> None:
         assert url == web_viewer_url("127.0.0.1", web_port, grpc_port), url
 
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_FLAGS, headless=True)
+            browser = p.chromium.launch(
+                executable_path=str(CHROMIUM), args=CHROMIUM_FLAGS, headless=True
+            )
             try:
                 page = browser.new_page(viewport={"width": 1280, "height": 800})
                 page.goto(url)
@@ -133,7 +163,9 @@ def test_web_viewer_renders_recording_in_chromium(tmp_path: Path) -> None:
             finally:
                 browser.close()
         # The magenta box (3D view) and its rgb image cover a good part of the window.
-        assert frac > 0.03, f"recording not visible in the web viewer (magenta {frac:.3%}); see {tmp_path}/viewer.png"
+        assert frac > 0.03, (
+            f"recording not visible in the web viewer (magenta {frac:.3%}); see {tmp_path}/viewer.png"
+        )
     finally:
         proc.terminate()
         proc.wait(timeout=30)

@@ -14,7 +14,15 @@ from vil_app.geometry.se3 import make_T
 from vil_app.rendering.camera import Intrinsics, look_at
 from vil_app.rendering.raycast import SceneObject, render_rgbd
 from vil_app.viz.blueprint import BLUEPRINTS, get_blueprint, send_blueprint
-from vil_app.viz.core import close_recording, log_mesh, log_scalar, open_recording, read_entity_paths, set_frame, set_sim_time
+from vil_app.viz.core import (
+    close_recording,
+    log_mesh,
+    log_scalar,
+    open_recording,
+    read_entity_paths,
+    set_frame,
+    set_sim_time,
+)
 from vil_app.viz.hand import HAND_BONES, KEYPOINT_NAMES, log_hand_skeleton
 from vil_app.viz.rgbd import log_axes, log_frames, log_rgbd, log_segmentation_labels
 
@@ -35,15 +43,28 @@ def test_recording_holds_camera_hand_and_axes(tmp_path: Path) -> None:
         set_sim_time(rec, i / 15.0)
         frame = render_rgbd(objs, K, T_cam)
         log_rgbd(rec, "demo/camera", frame, K, T_cam, jpeg_quality=80 if i == 0 else None)
-        log_hand_skeleton(rec, "demo/hand/keypoints", np.random.default_rng(i).normal(size=(21, 3)) * 0.05)
+        log_hand_skeleton(
+            rec, "demo/hand/keypoints", np.random.default_rng(i).normal(size=(21, 3)) * 0.05
+        )
         log_axes(rec, "demo/hand/palm", make_T(t=(0.0, 0.0, 0.1 * i)))
-        log_frames(rec, "grasping/candidates", np.stack([make_T(t=(0.01 * k, 0, 0)) for k in range(4)]))
+        log_frames(
+            rec, "grasping/candidates", np.stack([make_T(t=(0.01 * k, 0, 0)) for k in range(4)])
+        )
         log_scalar(rec, "metrics/loss", 1.0 / (i + 1))
     close_recording(rec)
 
     paths = read_entity_paths(path)
-    for e in ("demo/camera", "demo/camera/rgb", "demo/camera/depth", "demo/camera/seg", "demo/hand/keypoints",
-              "demo/hand/palm", "demo/objects/source", "grasping/candidates", "metrics/loss"):
+    for e in (
+        "demo/camera",
+        "demo/camera/rgb",
+        "demo/camera/depth",
+        "demo/camera/seg",
+        "demo/hand/keypoints",
+        "demo/hand/palm",
+        "demo/objects/source",
+        "grasping/candidates",
+        "metrics/loss",
+    ):
         assert f"/{e}" in paths, (e, sorted(paths))
 
     # The depth image is stored as uint16 millimetres and the pinhole carries the intrinsics.
@@ -60,7 +81,11 @@ def test_recording_holds_camera_hand_and_axes(tmp_path: Path) -> None:
 
 def test_hand_skeleton_definition() -> None:
     assert len(KEYPOINT_NAMES) == 21 and KEYPOINT_NAMES[0] == "wrist"
-    assert KEYPOINT_NAMES[4] == "thumb_tip" and KEYPOINT_NAMES[8] == "index_tip" and KEYPOINT_NAMES[20] == "little_tip"
+    assert (
+        KEYPOINT_NAMES[4] == "thumb_tip"
+        and KEYPOINT_NAMES[8] == "index_tip"
+        and KEYPOINT_NAMES[20] == "little_tip"
+    )
     assert len(set(HAND_BONES)) == len(HAND_BONES)
     # Every keypoint is connected; the skeleton is one connected tree plus the knuckle line.
     assert {i for b in HAND_BONES for i in b} == set(range(21))
@@ -71,7 +96,9 @@ def test_input_errors(tmp_path: Path) -> None:
     try:
         with pytest.raises(VilError, match="21, 3"):
             log_hand_skeleton(rec, "demo/hand", np.zeros((20, 3)))
-        frame = render_rgbd([SceneObject("b", trimesh.creation.box(), make_T(t=(0, 0, 2)))], K, np.eye(4))
+        frame = render_rgbd(
+            [SceneObject("b", trimesh.creation.box(), make_T(t=(0, 0, 2)))], K, np.eye(4)
+        )
         with pytest.raises(VilError, match="do not agree"):
             log_rgbd(rec, "demo/camera", frame, K.scaled(2.0), np.eye(4))
         with pytest.raises(VilError, match="unknown viewer layout"):

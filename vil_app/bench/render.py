@@ -34,7 +34,7 @@ class BenchScene:
     hand_triangles: int
 
 
-def table_scene(seed: int) -> tuple[BenchScene, "HandPoser"]:
+def table_scene(seed: int) -> tuple[BenchScene, HandPoser]:
     """The benchmark scene and a per-frame hand poser (deterministic in ``seed``)."""
     import trimesh
 
@@ -44,12 +44,17 @@ def table_scene(seed: int) -> tuple[BenchScene, "HandPoser"]:
     table = trimesh.creation.box((1.2, 0.8, 0.04))
     table.apply_translation((0.0, 0.0, -0.02))
     objs = [SceneObject("table", table, np.eye(4), texture=WoodTexture(), instance_id=1)]
-    layout = (("mug", (-0.18, 0.05), (200, 60, 50)), ("bowl", (0.12, 0.12), (60, 110, 200)),
-              ("bottle", (0.22, -0.08), (50, 150, 80)))
+    layout = (
+        ("mug", (-0.18, 0.05), (200, 60, 50)),
+        ("bowl", (0.12, 0.12), (60, 110, 200)),
+        ("bottle", (0.22, -0.08), (50, 150, 80)),
+    )
     for k, (cat, xy, color) in enumerate(layout):
         inst = get_category(cat).sample("train", int(rng.integers(0, 1000)))
         R = rotvec_to_matrix(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
-        objs.append(SceneObject(cat, inst.mesh, make_T(R, (*xy, 0.0)), color=color, instance_id=k + 2))
+        objs.append(
+            SceneObject(cat, inst.mesh, make_T(R, (*xy, 0.0)), color=color, instance_id=k + 2)
+        )
     T_world_cam = look_at(np.array([0.0, -0.62, 0.78]), np.array([0.0, 0.05, 0.0]))
     poser = HandPoser(seed)
     return BenchScene(tuple(objs), T_world_cam, len(poser.mesh(0).faces)), poser
@@ -69,18 +74,27 @@ class HandPoser:
     def pose(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         s = 0.5 + 0.5 * np.sin(0.3 * i)
         # palm facing down-ish (+z of the hand frame towards the table), fingers away from the body
-        R = rotvec_to_matrix(np.array([np.pi, 0.0, 0.0])) @ rotvec_to_matrix(np.array([0.3 * s, 0.0, 0.0]))
+        R = rotvec_to_matrix(np.array([np.pi, 0.0, 0.0])) @ rotvec_to_matrix(
+            np.array([0.3 * s, 0.0, 0.0])
+        )
         T = make_T(R, (-0.1 + 0.2 * s, -0.15 + 0.1 * s, 0.15 + 0.05 * s))
         joints = (1.0 - s) * self.open + s * self.closed
         return T, joints
 
-    def mesh(self, i: int):  # noqa: ANN201  (trimesh.Trimesh; trimesh is imported lazily)
+    def mesh(self, i: int):
         T, q = self.pose(i)
         return self.model.mesh(T, q)
 
 
-def _time_case(renderer: Renderer, scene: BenchScene, poser: HandPoser, K: Intrinsics,
-               noise: DepthNoise | None, frames: int, seed: int) -> dict[str, Any]:
+def _time_case(
+    renderer: Renderer,
+    scene: BenchScene,
+    poser: HandPoser,
+    K: Intrinsics,
+    noise: DepthNoise | None,
+    frames: int,
+    seed: int,
+) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     render_ms: list[float] = []
     cpu_ms: list[float] = []
@@ -126,16 +140,26 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
             cases.append(_time_case(renderer, scene, poser, K, noise, frames, seed))
 
     load_after = os.getloadavg()[0]
-    table = Table(title=f"RGB-D render time per frame (table + mug + bowl + bottle + hand of "
-                        f"{scene.hand_triangles} triangles; ms; target {TARGET_MS:.0f} ms at 640x576)",
-                  caption=f"{os.cpu_count()} CPUs, load average {load_before:.1f} -> {load_after:.1f}; "
-                          "cpu = process CPU time per frame, all threads")
+    table = Table(
+        title=f"RGB-D render time per frame (table + mug + bowl + bottle + hand of "
+        f"{scene.hand_triangles} triangles; ms; target {TARGET_MS:.0f} ms at 640x576)",
+        caption=f"{os.cpu_count()} CPUs, load average {load_before:.1f} -> {load_after:.1f}; "
+        "cpu = process CPU time per frame, all threads",
+    )
     for col in ("size", "noise", "frames", "mean", "median", "min", "max", "cpu", "hand mesh"):
         table.add_column(col, justify="right")
     for c in cases:
-        table.add_row(c["resolution"], "yes" if c["noise"] else "no", str(c["frames"]), f"{c['mean_ms']:.1f}",
-                      f"{c['median_ms']:.1f}", f"{c['min_ms']:.1f}", f"{c['max_ms']:.1f}", f"{c['cpu_median_ms']:.1f}",
-                      f"{c['hand_mesh_median_ms']:.1f}")
+        table.add_row(
+            c["resolution"],
+            "yes" if c["noise"] else "no",
+            str(c["frames"]),
+            f"{c['mean_ms']:.1f}",
+            f"{c['median_ms']:.1f}",
+            f"{c['min_ms']:.1f}",
+            f"{c['max_ms']:.1f}",
+            f"{c['cpu_median_ms']:.1f}",
+            f"{c['hand_mesh_median_ms']:.1f}",
+        )
     Console().print(table)
     full = [c for c in cases if c["resolution"] == "640x576"]
     worst_median = max(c["median_ms"] for c in full)
@@ -143,7 +167,9 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
         "suite": "render",
         "seed": seed,
         "quick": quick,
-        "scene_triangles": int(sum(len(o.mesh.faces) for o in scene.static_objects) + scene.hand_triangles),
+        "scene_triangles": int(
+            sum(len(o.mesh.faces) for o in scene.static_objects) + scene.hand_triangles
+        ),
         "hand_triangles": scene.hand_triangles,
         "target_ms": TARGET_MS,
         "median_ms_640x576": worst_median,
@@ -154,4 +180,6 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
     }
 
 
-SUITE = BenchSuite("render", "RGB-D ray-cast camera frame time (640x576 and 320x288, with/without noise)", run)
+SUITE = BenchSuite(
+    "render", "RGB-D ray-cast camera frame time (640x576 and 320x288, with/without noise)", run
+)

@@ -10,11 +10,17 @@ import typer
 def register(app: typer.Typer) -> None:
     @app.command("view")
     def view(
-        file: Path = typer.Argument(..., help="A Rerun recording (.rrd) written by a vil-app command."),
-        web: bool = typer.Option(False, "--web", help="Serve the web viewer on localhost instead (no display needed)."),
+        file: Path = typer.Argument(
+            ..., help="A Rerun recording (.rrd) written by a vil-app command."
+        ),
+        web: bool = typer.Option(
+            False, "--web", help="Serve the web viewer on localhost instead (no display needed)."
+        ),
         host: str = typer.Option("127.0.0.1", help="Address the web viewer binds to."),
         web_port: int = typer.Option(9090, help="HTTP port of the web viewer (0 = any free port)."),
-        grpc_port: int = typer.Option(9876, help="gRPC port that streams the recording (0 = any free port)."),
+        grpc_port: int = typer.Option(
+            9876, help="gRPC port that streams the recording (0 = any free port)."
+        ),
     ) -> None:
         """Open a recording in the Rerun viewer (--web: serve it on localhost and print the URL)."""
         import signal
@@ -32,7 +38,9 @@ def register(app: typer.Typer) -> None:
             web_port=web_port or free_port(host),
             grpc_port=grpc_port or free_port(host),
         )
-        typer.echo(f"Rerun web viewer for {file}:\n  {viewer.url}\nOpen it in a browser; Ctrl-C stops the viewer.")
+        typer.echo(
+            f"Rerun web viewer for {file}:\n  {viewer.url}\nOpen it in a browser; Ctrl-C stops the viewer."
+        )
         try:
             viewer.process.wait()
         except KeyboardInterrupt:

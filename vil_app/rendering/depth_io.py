@@ -52,5 +52,7 @@ def load_depth_png(path: str | Path, depth_scale: float) -> np.ndarray:
             f"depth image {path} must be a single-channel 16-bit PNG, got dtype {arr.dtype} shape {arr.shape}"
         )
     if arr.dtype != np.uint16:
-        raise VilError(f"depth image {path} has dtype {arr.dtype}; the demo format needs 16-bit depth")
+        raise VilError(
+            f"depth image {path} has dtype {arr.dtype}; the demo format needs 16-bit depth"
+        )
     return (arr.astype(np.float32) / np.float32(depth_scale)).astype(np.float32)

@@ -60,9 +60,9 @@ class DepthNoise:
         """Axial standard deviation (metres) at depth ``z`` and incidence angle ``theta`` (rad)."""
         theta = np.minimum(np.asarray(theta, dtype=np.float32), np.float32(np.pi / 2 - 1e-3))
         ang = theta**2 / (np.float32(np.pi / 2) - theta) ** 2
-        return (self.axial_base_m + self.axial_quadratic_m * np.square(z) + self.axial_angle_m * ang).astype(
-            np.float32
-        )
+        return (
+            self.axial_base_m + self.axial_quadratic_m * np.square(z) + self.axial_angle_m * ang
+        ).astype(np.float32)
 
 
 def _edge_pixels(depth: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
@@ -105,8 +105,12 @@ def apply_depth_noise(
     out = depth.copy()
 
     if cfg.lateral_sigma_px > 0:
-        du = np.rint(rng.standard_normal((h, w), dtype=np.float32) * cfg.lateral_sigma_px).astype(np.intp)
-        dv = np.rint(rng.standard_normal((h, w), dtype=np.float32) * cfg.lateral_sigma_px).astype(np.intp)
+        du = np.rint(rng.standard_normal((h, w), dtype=np.float32) * cfg.lateral_sigma_px).astype(
+            np.intp
+        )
+        dv = np.rint(rng.standard_normal((h, w), dtype=np.float32) * cfg.lateral_sigma_px).astype(
+            np.intp
+        )
         uu = np.clip(np.arange(w)[None, :] + du, 0, w - 1)
         vv = np.clip(np.arange(h)[:, None] + dv, 0, h - 1)
         out = out[vv, uu]
@@ -118,7 +122,11 @@ def apply_depth_noise(
         u = (np.arange(w, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
         v = (np.arange(h, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
         inv_norm = 1.0 / np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)
-        cos_t = -(normals_cam[..., 0] * u[None, :] + normals_cam[..., 1] * v[:, None] + normals_cam[..., 2])
+        cos_t = -(
+            normals_cam[..., 0] * u[None, :]
+            + normals_cam[..., 1] * v[:, None]
+            + normals_cam[..., 2]
+        )
         cos_t = np.clip(cos_t * inv_norm, 0.0, 1.0)
         theta = np.arccos(cos_t)
     else:
@@ -139,7 +147,12 @@ def apply_depth_noise(
         r_edge = rng.random((h, w), dtype=np.float32)
         invalid |= edge & (r_edge < cfg.edge_invalid_prob)
         if cfg.flying_pixel_prob > 0:
-            fly = edge & ~invalid & (far > depth) & (rng.random((h, w), dtype=np.float32) < cfg.flying_pixel_prob)
+            fly = (
+                edge
+                & ~invalid
+                & (far > depth)
+                & (rng.random((h, w), dtype=np.float32) < cfg.flying_pixel_prob)
+            )
             alpha = rng.random((h, w), dtype=np.float32)
             out = np.where(fly, out + alpha * (far - depth), out)
     if cfg.dropout_prob > 0:

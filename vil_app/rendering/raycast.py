@@ -177,7 +177,9 @@ class Renderer:
         poses_cam: list[np.ndarray] = []
         for obj in objects:
             if obj.instance_id < 1:
-                raise VilError(f"scene object {obj.name!r}: instance_id must be >= 1 (0 is background)")
+                raise VilError(
+                    f"scene object {obj.name!r}: instance_id must be >= 1 (0 is background)"
+                )
             e = self._mesh_entry(obj.mesh)
             T_cam_obj = T_cam_world @ np.asarray(obj.T_world_obj, dtype=np.float64)
             scene.add_triangles(o3d.core.Tensor(_transform(e.vertices, T_cam_obj)), e.faces_tensor)
@@ -248,7 +250,12 @@ class Renderer:
         if noise is not None:
             assert rng is not None
             depth = apply_depth_noise(
-                depth, None, intrinsics, noise, rng, cos_incidence=np.where(hit, cos_inc, 1.0).reshape(H, W)
+                depth,
+                None,
+                intrinsics,
+                noise,
+                rng,
+                cos_incidence=np.where(hit, cos_inc, 1.0).reshape(H, W),
             )
         return RGBDFrame(rgb=rgb, depth=depth, seg=seg.reshape(H, W), normals=normals_out)
 
@@ -302,5 +309,11 @@ def render_rgbd(
     """Render one RGB-D frame (see ``Renderer.render``). Pass a long-lived ``renderer`` when
     rendering many frames so meshes and rays are cached between frames."""
     return (renderer or Renderer()).render(
-        objects, intrinsics, T_world_cam, noise=noise, rng=rng, light=light, with_normals=with_normals
+        objects,
+        intrinsics,
+        T_world_cam,
+        noise=noise,
+        rng=rng,
+        light=light,
+        with_normals=with_normals,
     )

@@ -81,7 +81,7 @@ class WoodTexture:
 
 @functools.lru_cache(maxsize=8)
 def _baked_wood(tex: WoodTexture) -> np.ndarray:
-    n = int(round(tex.tile_m / tex.resolution_m))
+    n = round(tex.tile_m / tex.resolution_m)
     c = (np.arange(n, dtype=np.float32) + 0.5 - n // 2) * np.float32(tex.resolution_m)
     x, y = np.meshgrid(c, c, indexing="xy")
     return np.ascontiguousarray(tex.analytic(x, y))

@@ -18,9 +18,13 @@ from vil_app.errors import VilError
 
 def _camera_views(root: str, title: str) -> rrb.Vertical:
     return rrb.Vertical(
-        rrb.Spatial2DView(name=f"{title} rgb", origin=root, contents=["$origin/rgb", "$origin/overlay/**"]),
+        rrb.Spatial2DView(
+            name=f"{title} rgb", origin=root, contents=["$origin/rgb", "$origin/overlay/**"]
+        ),
         rrb.Spatial2DView(name=f"{title} depth", origin=root, contents=["$origin/depth"]),
-        rrb.Spatial2DView(name=f"{title} segmentation", origin=root, contents=["$origin/rgb", "$origin/seg"]),
+        rrb.Spatial2DView(
+            name=f"{title} segmentation", origin=root, contents=["$origin/rgb", "$origin/seg"]
+        ),
     )
 
 

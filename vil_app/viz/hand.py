@@ -22,7 +22,9 @@ _JOINTS: dict[str, tuple[str, ...]] = {
     "ring": ("mcp", "pip", "dip", "tip"),
     "little": ("mcp", "pip", "dip", "tip"),
 }
-KEYPOINT_NAMES: tuple[str, ...] = ("wrist",) + tuple(f"{f}_{j}" for f in FINGERS for j in _JOINTS[f])
+KEYPOINT_NAMES: tuple[str, ...] = ("wrist",) + tuple(
+    f"{f}_{j}" for f in FINGERS for j in _JOINTS[f]
+)
 """The 21 keypoint names in MANO order."""
 
 FINGER_COLORS: dict[str, tuple[int, int, int]] = {
@@ -36,7 +38,12 @@ FINGER_COLORS: dict[str, tuple[int, int, int]] = {
 HAND_BONES: tuple[tuple[int, int], ...] = tuple(
     pair
     for k in range(5)
-    for pair in ((0, 1 + 4 * k), (1 + 4 * k, 2 + 4 * k), (2 + 4 * k, 3 + 4 * k), (3 + 4 * k, 4 + 4 * k))
+    for pair in (
+        (0, 1 + 4 * k),
+        (1 + 4 * k, 2 + 4 * k),
+        (2 + 4 * k, 3 + 4 * k),
+        (3 + 4 * k, 4 + 4 * k),
+    )
 ) + ((5, 9), (9, 13), (13, 17))
 """Skeleton connections (wrist to each finger base, finger chains, knuckle line)."""
 
@@ -83,12 +90,16 @@ def log_hand_skeleton(
         _log_context_once(rec, entity)
     rec.log(
         entity,
-        rr.Points3D(kp, radii=radius, class_ids=HAND_CLASS_ID, keypoint_ids=np.arange(21), show_labels=False),
+        rr.Points3D(
+            kp, radii=radius, class_ids=HAND_CLASS_ID, keypoint_ids=np.arange(21), show_labels=False
+        ),
         static=static,
     )
 
 
-_CONTEXT_LOGGED: "weakref.WeakKeyDictionary[rr.RecordingStream, set[str]]" = weakref.WeakKeyDictionary()
+_CONTEXT_LOGGED: weakref.WeakKeyDictionary[rr.RecordingStream, set[str]] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 def _log_context_once(rec: rr.RecordingStream, entity: str) -> None:

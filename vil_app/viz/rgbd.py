@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -39,7 +40,7 @@ def log_camera(
 def log_rgbd(
     rec: rr.RecordingStream,
     entity_root: str,
-    frame: object,
+    frame: Any,
     intrinsics: Intrinsics,
     T_world_cam: np.ndarray | None,
     jpeg_quality: int | None = None,
@@ -54,8 +55,8 @@ def log_rgbd(
     as uint16 in units of ``1 / depth_scale`` m (smaller files); ``jpeg_quality`` compresses rgb.
     Call at the current time of the recording (``set_frame`` etc.).
     """
-    rgb = np.asarray(getattr(frame, "rgb"))
-    depth = np.asarray(getattr(frame, "depth"))
+    rgb = np.asarray(frame.rgb)
+    depth = np.asarray(frame.depth)
     seg = getattr(frame, "seg", None)
     h, w = depth.shape
     if rgb.shape != (h, w, 3) or (w, h) != (intrinsics.width, intrinsics.height):
@@ -115,9 +116,16 @@ def log_frames(
     T = np.asarray(T_world_frames, dtype=np.float64).reshape(-1, 4, 4)
     origins = np.repeat(T[:, :3, 3], 3, axis=0)
     vectors = np.transpose(T[:, :3, :3], (0, 2, 1)).reshape(-1, 3) * length
-    colors = np.tile(np.array([[230, 40, 40], [40, 200, 40], [40, 80, 230]], dtype=np.uint8), (len(T), 1))
+    colors = np.tile(
+        np.array([[230, 40, 40], [40, 200, 40], [40, 80, 230]], dtype=np.uint8), (len(T), 1)
+    )
     rec.log(
         entity,
-        rr.Arrows3D(vectors=vectors.astype(np.float32), origins=origins.astype(np.float32), colors=colors, radii=radius),
+        rr.Arrows3D(
+            vectors=vectors.astype(np.float32),
+            origins=origins.astype(np.float32),
+            colors=colors,
+            radii=radius,
+        ),
         static=static,
     )

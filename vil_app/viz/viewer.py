@@ -26,7 +26,9 @@ def rerun_binary() -> Path:
     """Path of the native ``rerun`` executable bundled with rerun-sdk."""
     spec = importlib.util.find_spec("rerun_cli")
     if spec is None or not spec.submodule_search_locations:
-        raise VilError("the rerun viewer is missing: install rerun-sdk (pip install 'rerun-sdk>=0.41,<0.42')")
+        raise VilError(
+            "the rerun viewer is missing: install rerun-sdk (pip install 'rerun-sdk>=0.41,<0.42')"
+        )
     exe = Path(next(iter(spec.submodule_search_locations))) / "rerun"
     if not exe.is_file():
         raise VilError(f"the rerun viewer binary {exe} is missing; reinstall rerun-sdk")
@@ -46,7 +48,9 @@ def check_rrd(path: str | Path) -> Path:
     except OSError as e:
         raise VilError(f"cannot read recording {path}: {e}") from e
     if head != RRD_MAGIC:
-        raise VilError(f"{path} is not a Rerun recording (.rrd): it does not start with the RRD header")
+        raise VilError(
+            f"{path} is not a Rerun recording (.rrd): it does not start with the RRD header"
+        )
     return path
 
 
@@ -78,6 +82,7 @@ class WebViewer:
 
     process: subprocess.Popen
     url: str
+    log: IO[bytes]
 
     def stop(self, timeout: float = 10.0) -> None:
         if self.process.poll() is None:
@@ -87,6 +92,7 @@ class WebViewer:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait()
+        self.log.close()
 
 
 def serve_web(
@@ -101,7 +107,9 @@ def serve_web(
     path = check_rrd(path)
     for what, port in (("web viewer", web_port), ("gRPC", grpc_port)):
         if not port_free(port, host):
-            raise VilError(f"{what} port {port} on {host} is in use; pick another with --web-port / --grpc-port")
+            raise VilError(
+                f"{what} port {port} on {host} is in use; pick another with --web-port / --grpc-port"
+            )
     cmd = [
         str(rerun_binary()),
         "--web-viewer",
@@ -114,9 +122,11 @@ def serve_web(
         str(path),
     ]
     # A file, not a pipe, for the viewer's log: an unread pipe would block it once full.
-    log = tempfile.TemporaryFile()
-    proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
-    viewer = WebViewer(process=proc, url=web_viewer_url(host, web_port, grpc_port))
+    log = tempfile.TemporaryFile()  # noqa: SIM115  (closed by WebViewer.stop)
+    proc = subprocess.Popen(
+        cmd, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT
+    )
+    viewer = WebViewer(process=proc, url=web_viewer_url(host, web_port, grpc_port), log=log)
     deadline = time.monotonic() + ready_timeout_s
     try:
         _wait_ready(viewer, log, host, web_port, deadline)
@@ -126,13 +136,17 @@ def serve_web(
     return viewer
 
 
-def _wait_ready(viewer: WebViewer, log: IO[bytes], host: str, web_port: int, deadline: float) -> None:
+def _wait_ready(
+    viewer: WebViewer, log: IO[bytes], host: str, web_port: int, deadline: float
+) -> None:
     proc = viewer.process
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             log.seek(0)
             err = log.read().decode(errors="replace")
-            raise VilError(f"the rerun web viewer exited with code {proc.returncode}: {err.strip()[-500:]}")
+            raise VilError(
+                f"the rerun web viewer exited with code {proc.returncode}: {err.strip()[-500:]}"
+            )
         try:
             with urllib.request.urlopen(f"http://{host}:{web_port}/", timeout=2) as r:
                 if r.status == 200:
@@ -150,5 +164,7 @@ def open_native(path: str | Path) -> int:
     """Open ``path`` in the native viewer and wait until it is closed; returns its exit code."""
     path = check_rrd(path)
     if not has_display():
-        raise VilError("no display found (DISPLAY/WAYLAND_DISPLAY unset); use `vil-app view FILE --web`")
+        raise VilError(
+            "no display found (DISPLAY/WAYLAND_DISPLAY unset); use `vil-app view FILE --web`"
+        )
     return subprocess.call([str(rerun_binary()), str(path)])
