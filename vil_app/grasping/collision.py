@@ -1,0 +1,129 @@
+"""Open-hand vs. object collision tests, fast enough for thousands of candidate poses.
+
+The hand's collision boxes (from hand.yaml) are filled with inscribed spheres (radius = the
+box's smallest half extent, centres on a grid spaced half a radius apart, so a box face is
+reproduced to about 0.07 radius and its edges are rounded with that radius: 15 mm for the palm,
+9 mm for the fingers of the ARMAR-DE hand); the object is a signed-distance grid precomputed once from the
+exact mesh distance (Open3D) and read by trilinear interpolation. A sphere collides when the
+object's signed distance at its centre is below its radius minus ``tolerance``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.ndimage import map_coordinates
+
+from vil_app.grasping.hand_model import HandBox, HandGeometry, box_contains
+from vil_app.grasping.mesh_query import MeshQuery
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    sdf_spacing: float = 0.002  # signed-distance grid spacing (m)
+    tolerance: float = 0.001  # allowed overlap of a hand sphere with the object (m)
+    sphere_spacing: float = 0.5  # sphere centre spacing as a fraction of the sphere radius
+    n_object_points: int = 4000  # object surface samples for the closing-region test
+
+
+def box_spheres(box: HandBox, spacing_ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Inscribed spheres filling ``box``: centres (S, 3) in the hand frame, radii (S,)."""
+    h = box.half_extents
+    r = float(np.min(h))
+    step = max(r * spacing_ratio, 1e-4)
+    axes = []
+    for i in range(3):
+        span = h[i] - r
+        n = max(1, int(np.ceil(2 * span / step)) + 1) if span > 1e-9 else 1
+        axes.append(np.linspace(-span, span, n) if n > 1 else np.zeros(1))
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    centres = g @ box.T_hand_box[:3, :3].T + box.T_hand_box[:3, 3]
+    return centres, np.full(centres.shape[0], r)
+
+
+class SdfGrid:
+    """Signed distance of a mesh sampled on a padded regular grid (negative inside); points
+    outside the grid read as ``pad`` (at least that far from the surface)."""
+
+    def __init__(self, mesh: trimesh.Trimesh, spacing: float, pad: float, query: MeshQuery | None = None) -> None:
+        q = query if query is not None else MeshQuery(mesh)
+        lo = mesh.bounds[0] - pad
+        hi = mesh.bounds[1] + pad
+        self.shape = tuple(int(np.ceil((hi[i] - lo[i]) / spacing)) + 1 for i in range(3))
+        self.origin = lo
+        self.spacing = spacing
+        self.pad = pad
+        axes = [lo[i] + spacing * np.arange(self.shape[i]) for i in range(3)]
+        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        self.values = q.signed_distance(pts.reshape(-1, 3)).reshape(self.shape)
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Interpolated signed distance of ``(..., 3)`` points."""
+        shape = points.shape[:-1]
+        idx = ((points.reshape(-1, 3) - self.origin) / self.spacing).T
+        out = map_coordinates(self.values, idx, order=1, mode="constant", cval=self.pad)
+        return out.reshape(shape)
+
+
+class HandCollisionChecker:
+    """The open hand (hand.yaml boxes, as spheres) against one object mesh in its frame."""
+
+    def __init__(self, mesh: trimesh.Trimesh, hand: HandGeometry, cfg: CollisionConfig = CollisionConfig(),
+                 seed: int = 0, query: MeshQuery | None = None) -> None:
+        self.hand = hand
+        self.cfg = cfg
+        cs, rs = zip(*(box_spheres(b, cfg.sphere_spacing) for b in hand.collision_boxes))
+        self.centres = np.concatenate(cs)
+        self.radii = np.concatenate(rs)
+        self.box_of_sphere = np.concatenate([np.full(len(c), i) for i, c in enumerate(cs)])
+        self.sdf = SdfGrid(mesh, cfg.sdf_spacing, pad=float(self.radii.max()) + 0.01, query=query)
+        pts, _ = trimesh.sample.sample_surface_even(mesh, cfg.n_object_points, seed=seed)
+        self.object_points = np.asarray(pts, dtype=np.float64)
+
+    def penetration(self, T_obj_hand: np.ndarray) -> np.ndarray:
+        """(N,) deepest penetration (m, >= 0) of any hand sphere into the object at each pose."""
+        T = np.asarray(T_obj_hand, dtype=np.float64).reshape(-1, 4, 4)
+        c = np.einsum("nij,sj->nsi", T[:, :3, :3], self.centres) + T[:, None, :3, 3]
+        depth = self.radii[None, :] - self.sdf(c)
+        return np.maximum(depth.max(axis=1), 0.0)
+
+    def penetration_per_box(self, T_obj_hand: np.ndarray) -> np.ndarray:
+        """(N, B) deepest penetration per hand box (order of ``hand.collision_boxes``)."""
+        T = np.asarray(T_obj_hand, dtype=np.float64).reshape(-1, 4, 4)
+        c = np.einsum("nij,sj->nsi", T[:, :3, :3], self.centres) + T[:, None, :3, 3]
+        depth = self.radii[None, :] - self.sdf(c)
+        out = np.zeros((T.shape[0], len(self.hand.collision_boxes)))
+        for b in range(out.shape[1]):
+            out[:, b] = np.maximum(depth[:, self.box_of_sphere == b].max(axis=1), 0.0)
+        return out
+
+    def collides(self, T_obj_hand: np.ndarray) -> np.ndarray:
+        """(N,) bool: the open hand overlaps the object by more than the tolerance."""
+        return self.penetration(T_obj_hand) > self.cfg.tolerance
+
+    def approach_collides(self, T_obj_hand: np.ndarray, pregrasp_distance: float, steps: int) -> np.ndarray:
+        """(N,) bool: collision at the grasp pose or on the straight approach from the pre-grasp
+        pose ``pregrasp_distance`` back along the hand's -z."""
+        T = np.asarray(T_obj_hand, dtype=np.float64)
+        hit = np.zeros(T.shape[0], dtype=bool)
+        for f in np.linspace(0.0, 1.0, max(steps, 1) + 1):
+            live = np.nonzero(~hit)[0]
+            if live.size == 0:
+                break
+            Tf = T[live].copy()
+            Tf[:, :3, 3] -= f * pregrasp_distance * Tf[:, :3, 2]
+            hit[live] = self.collides(Tf)
+        return hit
+
+    def closing_counts(self, T_obj_hand: np.ndarray, batch: int = 64) -> np.ndarray:
+        """(N,) number of object surface points inside the hand's closing region."""
+        T_all = np.asarray(T_obj_hand, dtype=np.float64)
+        out = np.zeros(T_all.shape[0], dtype=np.int64)
+        for s in range(0, T_all.shape[0], batch):
+            T = T_all[s : s + batch]
+            Rt = np.swapaxes(T[:, :3, :3], 1, 2)
+            local = np.einsum("nij,mj->nmi", Rt, self.object_points) - np.einsum("nij,nj->ni", Rt, T[:, :3, 3])[:, None]
+            out[s : s + batch] = box_contains(self.hand.closing_region, local).sum(axis=1)
+        return out
