@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -64,6 +65,19 @@ def test_bad_files_give_clear_errors(tmp_path: Path) -> None:
     ):
         r = _cli("view", *args, env=env)
         assert r.returncode == 2 and msg in r.stderr, (r.returncode, r.stderr)
+    # A valid recording but no display: the native viewer is refused with a pointer to --web.
+    good = tmp_path / "good.rrd"
+    _write_recording(good)
+    no_display = {k: v for k, v in env.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = _cli("view", str(good), env=no_display)
+    assert r.returncode == 2 and "--web" in r.stderr, (r.returncode, r.stderr)
+    # A port already taken is reported, not left to the viewer to fail on.
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = s.getsockname()[1]
+        r = _cli("view", str(good), "--web", "--web-port", str(busy), env=env)
+    assert r.returncode == 2 and "in use" in r.stderr, (r.returncode, r.stderr)
     assert rerun_binary().is_file()
     assert web_viewer_url("127.0.0.1", 9090, 9876) == (
         "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
