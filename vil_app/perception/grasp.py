@@ -1,0 +1,180 @@
+"""Grasp timing and the grasp/relation poses from the tracked hand and objects.
+
+t_g (Bi-KVIL rule, REFERENCE.md 6): a frame is *grasping* when the hand is within
+``contact_dist_m`` of the source and the hand moves less than ``rel_motion_m`` (per frame at
+15 fps, scaled by the frame rate) relative to it; the grasp starts at the last such frame
+before the source starts moving with the hand. t_T: the first frame of the source's final rest
+after the grasp (placed and let go, or held at the pouring pose); the last frame if it never
+comes to rest.
+
+Object frames: the observed source cloud has no canonical frame, so its frame is defined as the
+world axes moved to the centroid of the source's fused cloud at t_g (``T_world_source``); the
+target's likewise at t_T. The grasp pose is the palm (docs/hand_frame.md) in that source frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vil_app.errors import VilError
+from vil_app.geometry.se3 import apply_T, invert_T, make_T, rotation_angle_deg
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """Grasp timing thresholds and the final registration."""
+
+    contact_dist_m: float = 0.10
+    """Bi-KVIL: the hand is near the object below this distance."""
+    rel_motion_m: float = 0.005
+    """Bi-KVIL: hand motion relative to the object per frame (at 15 fps) below this."""
+    move_thresh_m: float = 0.004
+    """The source 'starts moving' once its centroid has left its rest position by this much."""
+    rest_motion_m: float = 0.002
+    """Per-frame source motion below this (and rotation below ``rest_motion_deg``) is rest."""
+    rest_motion_deg: float = 1.0
+    icp_max_dist_m: float = 0.01
+    icp_iterations: int = 40
+
+
+@dataclass(frozen=True, eq=False)
+class GraspResult:
+    t_g: int
+    t_T: int
+    T_world_source_tg: np.ndarray
+    T_world_target_tT: np.ndarray
+    T_source_palm: np.ndarray
+    source_motion: np.ndarray
+    """World-frame rigid motion of the source from t_g to t_T (registered)."""
+    T_target_source_tT: np.ndarray
+    min_hand_distance: np.ndarray
+    """(N,) smallest hand-source distance per frame (inf where the hand is not seen)."""
+
+
+def centroid_track(T_world_obj: np.ndarray, model: np.ndarray) -> np.ndarray:
+    c = model.mean(0)
+    return np.einsum("nij,j->ni", T_world_obj[:, :3, :3], c) + T_world_obj[:, :3, 3]
+
+
+def grasp_timing(
+    fps: float,
+    src_T: np.ndarray,
+    src_model: np.ndarray,
+    palm: np.ndarray,
+    hand_ok: np.ndarray,
+    hand_dist: np.ndarray,
+    cfg: GraspConfig,
+) -> tuple[int, int]:
+    """(t_g, t_T) from the source track, the palm poses and the hand-source distances."""
+    n = len(src_T)
+    pos = centroid_track(src_T, src_model)
+    disp = np.linalg.norm(pos - pos[0], axis=1)
+    moving = disp > cfg.move_thresh_m
+    # first frame from which the source keeps moving away (two frames in a row, to skip blips)
+    starts = [t for t in range(1, n - 1) if moving[t] and moving[t + 1]]
+    near = np.nonzero(hand_ok & (hand_dist < cfg.contact_dist_m))[0]
+    if len(near) == 0:
+        seen = np.nonzero(hand_ok)[0]
+        if len(seen) == 0:
+            raise VilError("the hand was not found in any frame", stage="perception")
+        best = int(seen[np.argmin(hand_dist[seen])])
+        raise VilError(f"the hand never comes within {cfg.contact_dist_m * 100:.0f} cm of an object (closest: "
+                       f"{hand_dist[best] * 100:.1f} cm at frame {best}; hand seen in frames {_ranges(seen)})",
+                       stage="perception")
+    if not starts:
+        raise VilError(f"the hand never grasps an object: no object moves with the hand (the hand is near the "
+                       f"objects in frames {_ranges(near)}, but no object leaves its place)", stage="perception")
+    t_move = starts[0]
+    if hand_dist[max(0, t_move - 3):t_move + 3].min() > cfg.contact_dist_m:
+        raise VilError(f"an object moves at frame {t_move} but the hand is not near it (closest "
+                       f"{hand_dist[max(0, t_move - 3):t_move + 3].min() * 100:.1f} cm); the hand never touches the moving object",
+                       stage="perception")
+    # Bi-KVIL: walk back from the start of the motion while the hand is near and still w.r.t. the object
+    thr = cfg.rel_motion_m * 15.0 / fps
+    t_g = t_move - 1
+    while t_g - 1 >= 0 and hand_ok[t_g] and hand_ok[t_g - 1] and hand_dist[t_g - 1] < cfg.contact_dist_m:
+        rel = np.linalg.norm(palm[t_g, :3, 3] - palm[t_g - 1, :3, 3])
+        if rel >= thr:
+            break
+        t_g -= 1
+    # the grasp is where the object begins to move with the hand: the last still frame before it
+    t_g = max(t_g, t_move - 1)
+    # t_T: first frame of the final rest after the grasp
+    step = np.r_[0.0, np.linalg.norm(np.diff(pos, axis=0), axis=1)]
+    rot = np.r_[0.0, [rotation_angle_deg(src_T[i - 1, :3, :3], src_T[i, :3, :3]) for i in range(1, n)]]
+    still = (step < cfg.rest_motion_m) & (rot < cfg.rest_motion_deg)
+    t_T = n - 1
+    for t in range(n - 1, t_move, -1):
+        if not still[t]:
+            break
+        t_T = t - 1 if t - 1 > t_move else t
+    t_T = int(max(t_T, t_move + 1))
+    return int(t_g), min(t_T, n - 1)
+
+
+def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.ndarray, cfg: GraspConfig) -> np.ndarray:
+    """World-frame motion taking the source cloud at t_g onto its cloud at t_T (ICP from ``init``)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    if len(src_pts_tg) < 10 or len(src_pts_tT) < 10:
+        return init
+    s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tg))
+    d = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tT))
+    crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
+    r = reg.registration_icp(s, d, cfg.icp_max_dist_m, init, reg.TransformationEstimationPointToPoint(), crit)
+    r = reg.registration_icp(s, d, cfg.icp_max_dist_m * 0.5, r.transformation, reg.TransformationEstimationPointToPoint(), crit)
+    if r.fitness < 0.3:
+        return init
+    return np.asarray(r.transformation).copy()
+
+
+def object_frame(points_world: np.ndarray) -> np.ndarray:
+    """World axes at the centroid of a cloud (the frame we give an observed object)."""
+    return make_T(None, np.asarray(points_world).mean(0))
+
+
+def grasp_poses(t_g: int, t_T: int, palm: np.ndarray, src_cloud_tg: np.ndarray, src_cloud_tT_model: np.ndarray,
+                src_seen_tT: np.ndarray, tgt_cloud_tT: np.ndarray, motion_track: np.ndarray,
+                cfg: GraspConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Source frame at t_g, target frame at t_T, palm in the source frame, the registered source
+    motion t_g -> t_T and the source pose in the target frame at t_T."""
+    T_ws = object_frame(src_cloud_tg)
+    T_wt = object_frame(tgt_cloud_tT)
+    T_sp = invert_T(T_ws) @ palm[t_g]
+    # refine the tracked motion by registering the t_g cloud onto what is seen at t_T
+    motion = register_motion(src_cloud_tg, src_seen_tT if len(src_seen_tT) >= 30 else src_cloud_tT_model, motion_track, cfg)
+    T_ts = invert_T(T_wt) @ motion @ T_ws
+    return T_ws, T_wt, T_sp, motion, T_ts
+
+
+def hand_source_distance(hand_points: list[np.ndarray | None], src_T: np.ndarray, model: np.ndarray) -> np.ndarray:
+    """Per frame, the smallest distance between the hand's points (keypoints/surface samples)
+    and the source's model at its tracked pose; inf where the hand is not seen."""
+    from scipy.spatial import cKDTree
+
+    out = np.full(len(src_T), np.inf)
+    sub = model[:: max(1, len(model) // 800)]
+    for t, hp in enumerate(hand_points):
+        if hp is None or len(hp) == 0:
+            continue
+        out[t] = float(cKDTree(apply_T(src_T[t], sub)).query(hp, k=1)[0].min())
+    return out
+
+
+def _ranges(idx: np.ndarray) -> str:
+    """'3-7, 10, 12-15' for sorted frame numbers."""
+    idx = [int(i) for i in idx]
+    if not idx:
+        return "none"
+    out, a, b = [], idx[0], idx[0]
+    for i in idx[1:]:
+        if i == b + 1:
+            b = i
+            continue
+        out.append(f"{a}-{b}" if b > a else f"{a}")
+        a = b = i
+    out.append(f"{a}-{b}" if b > a else f"{a}")
+    return ", ".join(out)

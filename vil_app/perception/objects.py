@@ -1,0 +1,381 @@
+"""Objects on the table: segmentation and tracking through the video, by registry backend.
+
+Backends (``OBJECT_SEGMENTERS``):
+
+- ``geometric`` (default): in the first frames, the workspace points above the table that are not
+  hand are clustered (DBSCAN) into objects; each object keeps a point model (fused from the
+  frames where it is seen) and is tracked by ICP. Each frame's ICP starts from two guesses,
+  the object staying put and the object moving with the hand, so it follows the source when it
+  is lifted and occluded by the hand; the better registration wins. A frame's mask is the set of
+  observed pixels within a few mm of the registered model (plus adjacent pixels without depth).
+- ``masks-dir``: instance masks from ``masks/`` (an external segmenter); ids are objects, the
+  points under each mask are that object's cloud; the motion is still registered by ICP.
+
+Roles come from the data: the object that moves the most with the hand is the source.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from vil_app.errors import VilError
+from vil_app.geometry.se3 import apply_T
+from vil_app.perception.hand import FrameObservation, HandFrame
+from vil_app.registry import Registry
+
+
+@dataclass(frozen=True)
+class ObjectsConfig:
+    """Object segmentation and tracking."""
+
+    backend: str = "geometric"
+    """``geometric`` (clusters + ICP tracking) or ``masks-dir`` (precomputed masks + ICP)."""
+    cluster_eps_m: float = 0.02
+    """DBSCAN neighbourhood of the first-frame clustering."""
+    min_object_points: int = 40
+    """Clusters with fewer points are ignored (noise, flying pixels)."""
+    init_frames: int = 10
+    """Frames searched (from the start) for a frame showing at least two objects."""
+    hand_margin_px: int = 2
+    """The hand mask is grown by this many pixels before hand pixels are removed."""
+    icp_max_dist_m: float = 0.015
+    icp_fine_dist_m: float = 0.006
+    icp_iterations: int = 20
+    crop_margin_m: float = 0.05
+    """Observed points farther than this from an object's predicted model are ignored by its ICP."""
+    assign_dist_m: float = 0.008
+    """Observed points this close to a registered model belong to that object (masks)."""
+    min_fitness: float = 0.25
+    """Registrations explaining less than this share of the visible model are rejected."""
+    model_voxel_m: float = 0.003
+    model_max_points: int = 6000
+    follow_hand_dist_m: float = 0.06
+    """An object closer than this to the fitted hand also tries the 'moves with the hand' guess."""
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectTrack:
+    """One object through the video. ``T_world_obj[t]`` maps the object's pose in the first
+    frame of tracking to frame t (identity at the start: the 'object frame' is the world frame at
+    the start); ``model_points`` are in that frame."""
+
+    name: str
+    T_world_obj: np.ndarray
+    """(N, 4, 4) pose of the object relative to where it was when tracking started."""
+    masks: np.ndarray
+    """(N, H, W) bool visible-pixel masks."""
+    fitness: np.ndarray
+    """(N,) share of the visible model explained by the observation (0 where not seen)."""
+    n_visible: np.ndarray
+    """(N,) observed points assigned to the object."""
+    model_points: np.ndarray
+    """(M, 3) fused points in the object frame (the world at the start)."""
+    seen_points: tuple[np.ndarray, ...]
+    """Per frame, the observed points (world) assigned to the object."""
+    color: np.ndarray
+    """Median RGB of the object's pixels."""
+
+
+class ObjectSegmenter(Protocol):
+    def step(self, obs: FrameObservation, hand: HandFrame) -> None: ...
+
+    def finish(self) -> list[ObjectTrack]: ...
+
+
+OBJECT_SEGMENTERS: Registry[Callable[..., ObjectSegmenter]] = Registry("object segmenter")
+
+
+def _pcd(points: np.ndarray):
+    import open3d as o3d
+
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+
+
+def _icp(src: np.ndarray, dst: np.ndarray, init: np.ndarray, cfg: ObjectsConfig) -> tuple[np.ndarray, float, float]:
+    """Point-to-point ICP of model points ``src`` (object frame) onto ``dst`` (world) from
+    ``init``; returns the pose, fitness (share of src matched) and inlier RMSE."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    s, d = _pcd(src), _pcd(dst)
+    crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
+    est = reg.TransformationEstimationPointToPoint()
+    r = reg.registration_icp(s, d, cfg.icp_max_dist_m, init, est, crit)
+    r = reg.registration_icp(s, d, cfg.icp_fine_dist_m, r.transformation, est, crit)
+    return np.asarray(r.transformation).copy(), float(r.fitness), float(r.inlier_rmse)
+
+
+def _nearest(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from each point of ``a`` to its nearest point of ``b``."""
+    from scipy.spatial import cKDTree
+
+    if len(b) == 0:
+        return np.full(len(a), np.inf)
+    return cKDTree(b).query(a, k=1)[0]
+
+
+def _voxel(points: np.ndarray, size: float, max_points: int) -> np.ndarray:
+    p = np.asarray(_pcd(points).voxel_down_sample(size).points)
+    if len(p) > max_points:
+        p = p[np.linspace(0, len(p) - 1, max_points).astype(int)]
+    return p
+
+
+def _fill_edges(mask: np.ndarray, depth_valid: np.ndarray, claimed: np.ndarray) -> np.ndarray:
+    """Grow a mask into adjacent pixels without depth (the sensor drops object edge pixels)."""
+    from scipy import ndimage
+
+    grow = ndimage.binary_dilation(mask, iterations=1) & ~depth_valid & ~claimed
+    return mask | grow
+
+
+@dataclass
+class _Obj:
+    name: str
+    model: np.ndarray
+    T: np.ndarray
+    color: np.ndarray
+    poses: list[np.ndarray]
+    masks: list[np.ndarray]
+    fitness: list[float]
+    n_vis: list[int]
+    seen: list[np.ndarray]
+    held: bool = False
+
+
+class _TrackerBase:
+    """ICP tracking shared by both backends."""
+
+    def __init__(self, cfg: ObjectsConfig) -> None:
+        self.cfg = cfg
+        self.objs: list[_Obj] = []
+        self.n_frames = 0
+        self.prev_palm: np.ndarray | None = None
+        self.shape: tuple[int, int] | None = None
+        self.pending: list[tuple[int, tuple[int, int]]] = []
+
+    @staticmethod
+    def _free_points(obs: FrameObservation, hand: HandFrame, margin_px: int) -> tuple[np.ndarray, np.ndarray]:
+        from scipy import ndimage
+
+        pw = obs.points_world
+        valid = np.isfinite(pw[..., 0])
+        ws = np.zeros(valid.shape, bool)
+        ws[valid] = obs.table.in_workspace(pw[valid])
+        hm = ndimage.binary_dilation(hand.mask, iterations=margin_px) if margin_px > 0 else hand.mask
+        free = ws & ~hm
+        return free, valid
+
+    def _track(self, obs: FrameObservation, hand: HandFrame, free: np.ndarray, valid: np.ndarray) -> None:
+        cfg = self.cfg
+        pw = obs.points_world
+        v, u = np.nonzero(free)
+        Q = pw[v, u]
+        palm = None
+        if hand.state is not None:
+            palm = hand.state.T_world_wrist
+        claimed = np.zeros(free.shape, bool)
+        results = []
+        for ob in self.objs:
+            guesses = [ob.T]
+            if palm is not None and self.prev_palm is not None:
+                pts_now = apply_T(ob.T, ob.model[:: max(1, len(ob.model) // 300)])
+                d_hand = np.linalg.norm(pts_now[:, None] - hand.state.keypoints[None], axis=-1).min()
+                if d_hand < cfg.follow_hand_dist_m:
+                    guesses.append(palm @ np.linalg.inv(self.prev_palm) @ ob.T)
+            best = None
+            for gi, g in enumerate(guesses):
+                pred = apply_T(g, ob.model)
+                lo, hi = pred.min(0) - cfg.crop_margin_m, pred.max(0) + cfg.crop_margin_m
+                sel = np.all((Q >= lo) & (Q <= hi), axis=1)
+                if sel.sum() < 10:
+                    continue
+                T, fit, rmse = _icp(ob.model, Q[sel], g, cfg)
+                # fitness relative to the part of the model that can be seen: use matched observed points
+                reg = apply_T(T, ob.model)
+                d_obs = _nearest(Q[sel], reg)
+                n_match = int((d_obs < cfg.assign_dist_m).sum())
+                score = n_match - 2000.0 * rmse
+                if best is None or score > best[0]:
+                    best = (score, T, fit, n_match, gi)
+            if best is None or best[3] < cfg.min_object_points // 2:
+                # not seen well enough (occluded): keep doing what it did, staying or moving with the hand
+                T_new, fit = (guesses[1] if ob.held and len(guesses) > 1 else ob.T), 0.0
+            else:
+                _, T_new, fit, _, gi = best
+                step = np.linalg.norm(T_new[:3, 3] - ob.T[:3, 3])
+                ob.held = gi == 1 and step > 0.002
+            results.append((ob, T_new, fit))
+        # assign observed points to the nearest registered model
+        dists = []
+        for ob, T_new, _ in results:
+            dists.append(_nearest(Q, apply_T(T_new, ob.model)) if len(Q) else np.zeros(0))
+        D = np.stack(dists, 1) if dists and len(Q) else np.zeros((len(Q), len(results)))
+        owner = np.argmin(D, axis=1) if len(Q) else np.zeros(0, int)
+        close = D[np.arange(len(Q)), owner] < cfg.assign_dist_m if len(Q) else np.zeros(0, bool)
+        for k, (ob, T_new, fit) in enumerate(results):
+            sel = close & (owner == k)
+            m = np.zeros(free.shape, bool)
+            m[v[sel], u[sel]] = True
+            claimed |= m
+            ob.T = T_new
+            ob.poses.append(T_new.copy())
+            ob.fitness.append(fit)
+            ob.n_vis.append(int(sel.sum()))
+            ob.seen.append(Q[sel].copy())
+            ob.masks.append(m)
+            if sel.sum() >= cfg.min_object_points and fit >= cfg.min_fitness:
+                new = apply_T(np.linalg.inv(T_new), Q[sel])
+                far = _nearest(new, ob.model) > cfg.model_voxel_m * 1.5
+                if far.any():
+                    ob.model = _voxel(np.concatenate([ob.model, new[far]]), cfg.model_voxel_m, cfg.model_max_points)
+        for ob in self.objs:
+            ob.masks[-1] = _fill_edges(ob.masks[-1], valid, claimed & ~ob.masks[-1])
+        self.prev_palm = palm if palm is not None else self.prev_palm
+
+    def _pad_pending(self) -> None:
+        """Frames before the objects were found get the first poses and empty masks."""
+        for ob in self.objs:
+            for _ in range(len(self.pending)):
+                ob.poses.insert(0, np.eye(4))
+                ob.masks.insert(0, np.zeros(self.shape, bool))
+                ob.fitness.insert(0, 0.0)
+                ob.n_vis.insert(0, 0)
+                ob.seen.insert(0, np.zeros((0, 3)))
+        self.pending = []
+
+    def finish(self) -> list[ObjectTrack]:
+        self._pad_pending()
+        return [
+            ObjectTrack(name=ob.name, T_world_obj=np.stack(ob.poses), masks=np.stack(ob.masks), fitness=np.asarray(ob.fitness),
+                        n_visible=np.asarray(ob.n_vis), model_points=ob.model, seen_points=tuple(ob.seen), color=ob.color)
+            for ob in self.objs
+        ]
+
+
+@OBJECT_SEGMENTERS.register("geometric")
+class GeometricSegmenter(_TrackerBase):
+    """Clusters above the table in the first frames, then ICP tracking."""
+
+    def __init__(self, cfg: ObjectsConfig, demo: object | None = None) -> None:
+        super().__init__(cfg)
+        self.failed_frames: list[int] = []
+        self.found_counts: list[int] = []
+
+    def step(self, obs: FrameObservation, hand: HandFrame) -> None:
+        cfg = self.cfg
+        self.shape = obs.depth.shape
+        free, valid = self._free_points(obs, hand, cfg.hand_margin_px)
+        if not self.objs:
+            clusters = self._clusters(obs, free)
+            self.found_counts.append(len(clusters))
+            if len(clusters) >= 2 or obs.index >= cfg.init_frames - 1:
+                if len(clusters) < 2:
+                    raise VilError(
+                        f"found {len(clusters)} object(s) on the table in frames 0-{obs.index} "
+                        f"(objects per frame: {self.found_counts}); a demonstration needs a source and a target "
+                        "object separated on the table, both in view", stage="perception")
+                for k, (idx, pts) in enumerate(clusters):
+                    col = np.median(obs.rgb.reshape(-1, 3)[idx], axis=0)
+                    self.objs.append(_Obj(f"object_{k}", _voxel(pts, cfg.model_voxel_m, cfg.model_max_points), np.eye(4),
+                                          col, [], [], [], [], []))
+                self._pad_pending()
+            else:
+                self.pending.append((obs.index, obs.depth.shape))
+                return
+        self._track(obs, hand, free, valid)
+
+    def _clusters(self, obs: FrameObservation, free: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        cfg = self.cfg
+        flat = np.nonzero(free.reshape(-1))[0]
+        pts = obs.points_world.reshape(-1, 3)[flat]
+        if len(pts) < cfg.min_object_points:
+            return []
+        labels = np.asarray(_pcd(pts).cluster_dbscan(cfg.cluster_eps_m, 8, print_progress=False))
+        out = []
+        for lab in range(labels.max() + 1 if len(labels) else 0):
+            sel = labels == lab
+            if sel.sum() >= cfg.min_object_points:
+                out.append((flat[sel], pts[sel]))
+        out.sort(key=lambda c: -len(c[1]))
+        return out
+
+
+@OBJECT_SEGMENTERS.register("masks-dir")
+class MasksDirSegmenter(_TrackerBase):
+    """Instance masks from ``masks/`` (one id per object, 0 = background); each id's points are
+    that object's observation, and its motion is registered by ICP against its fused model."""
+
+    def __init__(self, cfg: ObjectsConfig, demo: object | None = None) -> None:
+        super().__init__(cfg)
+        if demo is None or getattr(demo, "mask_paths", None) is None:
+            path = getattr(demo, "path", "the demo directory")
+            raise VilError(f"object backend 'masks-dir' needs {path}/masks/ (per-frame instance masks, "
+                           "0 = background); it is missing. Use objects.backend=geometric instead.", stage="perception")
+        self.demo = demo
+        self.ids: list[int] = []
+
+    def step(self, obs: FrameObservation, hand: HandFrame) -> None:
+        cfg = self.cfg
+        self.shape = obs.depth.shape
+        inst = self.demo.mask(obs.index)
+        pw = obs.points_world
+        valid = np.isfinite(pw[..., 0])
+        free, _ = self._free_points(obs, hand, 0)
+        ids = [int(i) for i in np.unique(inst) if i != 0]
+        if not self.objs:
+            good = [i for i in ids if ((inst == i) & valid & free).sum() >= cfg.min_object_points]
+            if len(good) >= 2 or obs.index >= cfg.init_frames - 1:
+                if len(good) < 2:
+                    raise VilError(f"masks/ shows {len(good)} object(s) with enough depth in frames 0-{obs.index}; "
+                                   "a demonstration needs a source and a target object", stage="perception")
+                for i in good:
+                    m = (inst == i) & valid & free
+                    self.ids.append(i)
+                    col = np.median(obs.rgb[m], axis=0)
+                    self.objs.append(_Obj(f"mask_{i}", _voxel(pw[m], cfg.model_voxel_m, cfg.model_max_points), np.eye(4),
+                                          col, [], [], [], [], []))
+                self._pad_pending()
+            else:
+                self.pending.append((obs.index, obs.depth.shape))
+                return
+        palm = hand.state.T_world_wrist if hand.state is not None else None
+        for ob, i in zip(self.objs, self.ids):
+            m = (inst == i) & valid
+            pts = pw[m]
+            guesses = [ob.T]
+            if palm is not None and self.prev_palm is not None:
+                guesses.append(palm @ np.linalg.inv(self.prev_palm) @ ob.T)
+            T_new, fit = ob.T, 0.0
+            if len(pts) >= 10:
+                cands = [_icp(ob.model, pts, g, cfg) for g in guesses]
+                T_new, fit, _ = max(cands, key=lambda c: c[1] - 20.0 * c[2])
+            ob.T = T_new
+            ob.poses.append(T_new.copy())
+            ob.fitness.append(fit)
+            ob.n_vis.append(int(m.sum()))
+            ob.seen.append(pts.copy())
+            ob.masks.append(inst == i)
+        self.prev_palm = palm if palm is not None else self.prev_palm
+
+
+def assign_roles(tracks: list[ObjectTrack], hand_near: Callable[[ObjectTrack], float]) -> tuple[ObjectTrack, ObjectTrack]:
+    """Source = the object that moved the most (and came close to the hand); target = the largest
+    of the others that stayed (the reference)."""
+    if len(tracks) < 2:
+        raise VilError(f"found only {len(tracks)} object(s); need a source and a target", stage="perception")
+
+    def motion(t: ObjectTrack) -> float:
+        c = t.model_points.mean(0)
+        pos = np.einsum("nij,j->ni", t.T_world_obj[:, :3, :3], c) + t.T_world_obj[:, :3, 3]
+        return float(np.linalg.norm(pos - pos[0], axis=1).max())
+
+    moves = [motion(t) for t in tracks]
+    src_i = int(np.argmax(moves))
+    rest = [t for i, t in enumerate(tracks) if i != src_i]
+    tgt = max(rest, key=lambda t: len(t.model_points))
+    return tracks[src_i], tgt
