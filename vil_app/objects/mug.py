@@ -121,11 +121,17 @@ class MugCategory(ProceduralCategory):
         normals = np.stack([-tang[:, 2], np.zeros(len(path)), tang[:, 0]], axis=1)
         binormals = np.tile([0.0, 1.0, 0.0], (len(path), 1))
         r_n = p["handle_thickness"]
-        tube, _ = sweep_tube(path, normals, binormals, r_n, r_n * p["handle_width"], ring=12)
+        # Where the centre line bends tighter than the tube, the tube's inner side would fold over
+        # itself: thin the handle there (only squarish or short-span handles far out of the
+        # training ranges bend that tightly).
+        bend = _bend_radii(path[:, [0, 2]])
+        bend = np.minimum(bend, np.minimum(np.roll(bend, 1), np.roll(bend, -1)))
+        r_plane = np.minimum(r_n, 0.85 * bend)
+        tube = sweep_tube(path, normals, binormals, r_plane, r_n * p["handle_width"], ring=12)
         mesh = manifold_to_trimesh(body + trimesh_to_manifold(tube))
 
         kp = {
-            "handle_centre": path[i_mid] + r_n * normals[i_mid],
+            "handle_centre": path[i_mid] + r_plane[i_mid] * normals[i_mid],
             "rim_near_handle": np.array([r_rim, 0.0, h]),
             "rim_opposite_handle": np.array([-r_rim, 0.0, h]),
             "base_centre": np.zeros(3),
@@ -154,6 +160,15 @@ class MugCategory(ProceduralCategory):
         rho = np.linalg.norm(points[:, :2], axis=1)
         handle = (rho > 1.15 * band_r[band] + 0.004) & (points[:, 0] > 0)
         return _label(points, handle, height)
+
+
+def _bend_radii(pts: np.ndarray) -> np.ndarray:
+    """Circumradius at every vertex of a 2D polyline (infinite at the two ends)."""
+    a, b, c = pts[:-2], pts[1:-1], pts[2:]
+    cross = np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    lengths = np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - b, axis=1) * np.linalg.norm(c - a, axis=1)
+    inner = lengths / np.maximum(2.0 * cross, 1e-15)
+    return np.concatenate([[np.inf], inner, [np.inf]])
 
 
 def _label(points: np.ndarray, handle: np.ndarray, height: float) -> np.ndarray:

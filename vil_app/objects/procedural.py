@@ -101,16 +101,18 @@ def manifold_to_trimesh(man: m3d.Manifold) -> trimesh.Trimesh:
     out = man.to_mesh()
     verts = np.asarray(out.vert_properties, dtype=np.float64)[:, :3]
     faces = np.asarray(out.tri_verts, dtype=np.int64)
-    return trimesh.Trimesh(verts, faces, process=True)
+    return trimesh.Trimesh(verts, faces, process=False)
 
 
-def sweep_tube(path: np.ndarray, normals: np.ndarray, binormals: np.ndarray, r_n: float, r_b: float,
-               ring: int = 12) -> tuple[trimesh.Trimesh, np.ndarray]:
+def sweep_tube(path: np.ndarray, normals: np.ndarray, binormals: np.ndarray, r_n: np.ndarray | float,
+               r_b: np.ndarray | float, ring: int = 12) -> trimesh.Trimesh:
     """A closed tube with elliptical cross-section (semi-axes ``r_n`` along ``normals``, ``r_b``
-    along ``binormals``) swept along ``path`` (K, 3), capped at both ends. Returns the mesh and
-    the ring vertex indices (K, ring)."""
+    along ``binormals``, scalars or one per path point) swept along ``path`` (K, 3), capped at
+    both ends."""
     k = len(path)
     phi = np.linspace(0.0, 2.0 * np.pi, ring, endpoint=False)
+    r_n = np.broadcast_to(np.asarray(r_n, dtype=np.float64), (k,))[:, None, None]
+    r_b = np.broadcast_to(np.asarray(r_b, dtype=np.float64), (k,))[:, None, None]
     ring_pts = (path[:, None, :] + r_n * np.cos(phi)[None, :, None] * normals[:, None, :]
                 + r_b * np.sin(phi)[None, :, None] * binormals[:, None, :])
     verts = np.concatenate([ring_pts.reshape(-1, 3), path[[0, -1]]], axis=0)
@@ -124,7 +126,7 @@ def sweep_tube(path: np.ndarray, normals: np.ndarray, binormals: np.ndarray, r_n
     mesh = trimesh.Trimesh(verts, np.concatenate([side, cap0, cap1]), process=False)
     if mesh.volume < 0:
         mesh.invert()
-    return mesh, idx
+    return mesh
 
 
 def polyline_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
