@@ -49,7 +49,9 @@ class Intrinsics:
         )
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at(
+    eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])
+) -> np.ndarray:
     """``T_world_cam`` of a camera at ``eye`` looking at ``target`` with image-up towards ``up``."""
     eye = np.asarray(eye, dtype=np.float64)
     R = look_at_rotation(np.asarray(target, dtype=np.float64) - eye, up)

@@ -101,65 +101,68 @@ def apply_depth_noise(
     """
     depth = np.asarray(depth, dtype=np.float32)
     h, w = depth.shape
-    valid = depth > 0
-    out = depth.copy()
-
-    if cfg.lateral_sigma_px > 0:
-        du = np.rint(rng.standard_normal((h, w), dtype=np.float32) * cfg.lateral_sigma_px).astype(
-            np.intp
-        )
-        dv = np.rint(rng.standard_normal((h, w), dtype=np.float32) * cfg.lateral_sigma_px).astype(
-            np.intp
-        )
-        uu = np.clip(np.arange(w)[None, :] + du, 0, w - 1)
-        vv = np.clip(np.arange(h)[:, None] + dv, 0, h - 1)
-        out = out[vv, uu]
-        valid = out > 0
-
+    cos_img: np.ndarray | None = None
     if cos_incidence is not None:
-        theta = np.arccos(np.clip(np.asarray(cos_incidence, dtype=np.float32), 0.0, 1.0))
+        cos_img = np.asarray(cos_incidence, dtype=np.float32)
     elif normals_cam is not None:
         u = (np.arange(w, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
         v = (np.arange(h, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
         inv_norm = 1.0 / np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)
-        cos_t = -(
+        cos_img = -(
             normals_cam[..., 0] * u[None, :]
             + normals_cam[..., 1] * v[:, None]
             + normals_cam[..., 2]
         )
-        cos_t = np.clip(cos_t * inv_norm, 0.0, 1.0)
-        theta = np.arccos(cos_t)
+        cos_img *= inv_norm
+
+    src = depth
+    if cfg.lateral_sigma_px > 0:
+        # Each pixel reads the depth (and incidence) of a neighbour at a Gaussian offset.
+        du = np.rint(rng.standard_normal((h, w), dtype=np.float32) * cfg.lateral_sigma_px)
+        dv = np.rint(rng.standard_normal((h, w), dtype=np.float32) * cfg.lateral_sigma_px)
+        uu = np.clip(np.arange(w)[None, :] + du.astype(np.intp), 0, w - 1)
+        vv = np.clip(np.arange(h)[:, None] + dv.astype(np.intp), 0, h - 1)
+        src = depth[vv, uu]
+        if cos_img is not None:
+            cos_img = cos_img[vv, uu]
+
+    # Everything below works on the valid pixels only (often half of the image is background).
+    flat = src.reshape(-1)
+    vidx = np.flatnonzero(flat > 0)
+    n = len(vidx)
+    z = flat[vidx]
+    if cos_img is not None:
+        theta = np.arccos(np.clip(cos_img.reshape(-1)[vidx], 0.0, 1.0))
     else:
-        theta = np.zeros((h, w), dtype=np.float32)
+        theta = np.zeros(n, dtype=np.float32)
+    zn = z + cfg.axial_sigma(z, theta) * rng.standard_normal(n, dtype=np.float32)
 
-    sigma = cfg.axial_sigma(out, theta)
-    out = out + sigma * rng.standard_normal((h, w), dtype=np.float32)
-
-    r = rng.random((h, w), dtype=np.float32)
-    invalid = ~valid
-    if (normals_cam is not None or cos_incidence is not None) and cfg.max_incidence_deg < 90.0:
-        t_max = np.radians(cfg.max_incidence_deg)
-        ramp = np.radians(max(cfg.grazing_ramp_deg, 1e-6))
+    bad = np.zeros(n, dtype=bool)
+    if cos_img is not None and cfg.max_incidence_deg < 90.0:
+        t_max = np.float32(np.radians(cfg.max_incidence_deg))
+        ramp = np.float32(np.radians(max(cfg.grazing_ramp_deg, 1e-6)))
         p_graze = np.clip((theta - (t_max - ramp)) / ramp, 0.0, 1.0)
-        invalid |= r < p_graze
+        bad |= rng.random(n, dtype=np.float32) < p_graze
     if cfg.edge_invalid_prob > 0 or cfg.flying_pixel_prob > 0:
-        edge, far = _edge_pixels(depth, cfg.edge_threshold_m)
-        r_edge = rng.random((h, w), dtype=np.float32)
-        invalid |= edge & (r_edge < cfg.edge_invalid_prob)
+        edge_img, far_img = _edge_pixels(src, cfg.edge_threshold_m)
+        e = np.flatnonzero(edge_img.reshape(-1)[vidx])  # positions (into vidx) of edge pixels
+        bad[e] |= rng.random(len(e), dtype=np.float32) < cfg.edge_invalid_prob
         if cfg.flying_pixel_prob > 0:
+            far = far_img.reshape(-1)[vidx[e]]
             fly = (
-                edge
-                & ~invalid
-                & (far > depth)
-                & (rng.random((h, w), dtype=np.float32) < cfg.flying_pixel_prob)
+                (~bad[e])
+                & (far > z[e])
+                & (rng.random(len(e), dtype=np.float32) < cfg.flying_pixel_prob)
             )
-            alpha = rng.random((h, w), dtype=np.float32)
-            out = np.where(fly, out + alpha * (far - depth), out)
+            alpha = rng.random(len(e), dtype=np.float32)
+            zn[e] = np.where(fly, zn[e] + alpha * (far - z[e]), zn[e])
     if cfg.dropout_prob > 0:
-        invalid |= rng.random((h, w), dtype=np.float32) < cfg.dropout_prob
+        bad |= rng.random(n, dtype=np.float32) < cfg.dropout_prob
     if cfg.quantization_m > 0:
         q = np.float32(cfg.quantization_m)
-        out = np.rint(out / q) * q
-    invalid |= (out < cfg.min_range_m) | (out > cfg.max_range_m)
-    out[invalid] = 0.0
-    return out.astype(np.float32)
+        zn = np.rint(zn / q) * q
+    bad |= (zn < cfg.min_range_m) | (zn > cfg.max_range_m)
+    out = np.zeros(h * w, dtype=np.float32)
+    keep = ~bad
+    out[vidx[keep]] = zn[keep]
+    return out.reshape(h, w)
