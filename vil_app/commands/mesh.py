@@ -4,8 +4,12 @@ sample`` (export a procedural instance)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
+
+if TYPE_CHECKING:
+    from vil_app.objects.mesh_import import MeshImport
 
 PART_COLOURS: dict[str, tuple[int, int, int]] = {
     "handle": (230, 80, 40), "rim": (40, 160, 230), "body": (170, 170, 170), "base": (120, 90, 60),
@@ -14,19 +18,17 @@ PART_COLOURS: dict[str, tuple[int, int, int]] = {
 }
 
 
-def write_inspection(imp: "object", out_dir: Path) -> dict[str, Path]:
+def write_inspection(imp: MeshImport, out_dir: Path) -> dict[str, Path]:
     """Write ``mesh_inspect.rrd`` (raw and repaired mesh, canonical frame, keypoints, parts) and
     the repaired mesh as PLY into ``out_dir``; return their paths."""
     import numpy as np
     import rerun as rr
 
     from vil_app.io import atomic_write_bytes
-    from vil_app.objects.mesh_import import MeshImport
     from vil_app.viz.blueprint import send_blueprint
     from vil_app.viz.core import close_recording, log_mesh, open_recording
     from vil_app.viz.rgbd import log_frames
 
-    assert isinstance(imp, MeshImport)
     out_dir.mkdir(parents=True, exist_ok=True)
     inst = imp.instance
     rrd = out_dir / "mesh_inspect.rrd"

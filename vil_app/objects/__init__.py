@@ -23,5 +23,13 @@ def category_names() -> list[str]:
     return CATEGORIES.names()
 
 
-__all__ = ["CATEGORIES", "SPLITS", "Category", "ObjectInstance", "ParamSpec", "ProceduralCategory",
-           "get_category", "category_names"]
+__all__ = [
+    "CATEGORIES",
+    "SPLITS",
+    "Category",
+    "ObjectInstance",
+    "ParamSpec",
+    "ProceduralCategory",
+    "category_names",
+    "get_category",
+]

@@ -15,6 +15,7 @@ Parts by height: ``cap``, ``neck``, ``shoulder``, ``body``, ``base`` (bottom 12 
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from typing import ClassVar
 
@@ -22,7 +23,12 @@ import numpy as np
 import trimesh
 
 from vil_app.objects.base import CATEGORIES, ObjectInstance
-from vil_app.objects.procedural import ParamSpec, ProceduralCategory, manifold_to_trimesh, revolve_profile
+from vil_app.objects.procedural import (
+    ParamSpec,
+    ProceduralCategory,
+    manifold_to_trimesh,
+    revolve_profile,
+)
 
 SEGMENTS = 40
 BASE_BAND = 0.012
@@ -104,7 +110,7 @@ class BottleCategory(ProceduralCategory):
         rho = np.linalg.norm(v[:, :2], axis=1)
         edges = np.linspace(0.0, height, 21)
         radii = []
-        for lo, hi in zip(edges[:-1], edges[1:]):
+        for lo, hi in itertools.pairwise(edges):
             sel = (v[:, 2] >= lo) & (v[:, 2] <= hi)
             radii.append(np.max(rho[sel]) if np.any(sel) else 0.0)
         radii = np.array(radii)

@@ -112,7 +112,7 @@ class ContainerCategory(ProceduralCategory):
         h, t, tf = p["height"], p["wall"], p["floor"]
         z0, z1 = tf + 0.012, h - 0.014
         lb, wb = self.dims(p, 0.0)
-        lt, wt = self.dims(p, h)
+        lt, _ = self.dims(p, h)
         rc = p["corner"] * 0.5 * wb
         ws = SLOT_PITCH * p["openness"]
         depth = 2.0 * (t + 0.5 * (lt - lb) + 0.004)

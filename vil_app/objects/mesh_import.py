@@ -28,12 +28,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
 
 from vil_app.errors import VilError
 from vil_app.objects.base import CATEGORIES, ObjectInstance
+
+if TYPE_CHECKING:
+    import open3d as o3d
 
 SUPPORTED_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 UP_AXES = ("x", "-x", "y", "-y", "z", "-z")
@@ -111,7 +115,7 @@ def read_mesh_file(path: str | Path) -> tuple[trimesh.Trimesh, int]:
     try:
         scene = trimesh.load(str(path), force="scene", process=False)
         geoms = scene.dump(concatenate=False) if isinstance(scene, trimesh.Scene) else [scene]
-    except Exception as e:  # noqa: BLE001 -- loaders raise anything on malformed files
+    except Exception as e:
         raise VilError(f"could not read mesh file {path}: {type(e).__name__}: {e}. "
                        "Check that it is a valid OBJ/STL/PLY/GLB file.") from e
     meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0]
@@ -197,7 +201,7 @@ def choose_scale(extent: float, scale: float | str, source: str) -> tuple[float,
 
 
 # -- repair -----------------------------------------------------------------------------------
-def _o3d_scene(mesh: trimesh.Trimesh):  # noqa: ANN202 -- open3d type
+def _o3d_scene(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()

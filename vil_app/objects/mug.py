@@ -15,6 +15,7 @@ Parts: ``handle``, ``rim`` (top 12 mm), ``base`` (bottom 10 mm, outside and insi
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from typing import ClassVar
 
@@ -99,7 +100,7 @@ class MugCategory(ProceduralCategory):
         return path, 1 + 14
 
     def build_shape(self, p: dict[str, float]) -> tuple[trimesh.Trimesh, dict[str, np.ndarray]]:
-        rt, h, t, tf = p["radius"], p["height"], p["wall"], p["floor"]
+        h, t, tf = p["height"], p["wall"], p["floor"]
         rb_round, fillet = 0.003, min(0.004, 0.5 * tf)
         r0 = float(self.outer_radius(p, 0.0))
         prof: list[tuple[float, float]] = [(0.0, 0.0)]
@@ -155,7 +156,7 @@ class MugCategory(ProceduralCategory):
         rho_v = np.linalg.norm(v[:, :2], axis=1)
         edges = np.linspace(0.0, height, 11)
         band_r = np.array([np.median(rho_v[(v[:, 2] >= a) & (v[:, 2] <= b)]) if np.any(
-            (v[:, 2] >= a) & (v[:, 2] <= b)) else np.max(rho_v) for a, b in zip(edges[:-1], edges[1:])])
+            (v[:, 2] >= a) & (v[:, 2] <= b)) else np.max(rho_v) for a, b in itertools.pairwise(edges)])
         band = np.clip(np.searchsorted(edges, points[:, 2]) - 1, 0, len(band_r) - 1)
         rho = np.linalg.norm(points[:, :2], axis=1)
         handle = (rho > 1.15 * band_r[band] + 0.004) & (points[:, 0] > 0)
