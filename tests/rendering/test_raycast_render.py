@@ -132,6 +132,13 @@ def test_pose_update_and_determinism(sphere: trimesh.Trimesh) -> None:
     assert abs(d_obj.depth[v, u] - (D_SPHERE + 0.5 - R_SPHERE)) < 2e-3
     np.testing.assert_allclose(d_obj.depth, d_cam.depth, atol=1e-4)
     assert len(renderer._meshes) == 1
+    # Editing a cached mesh in place is seen by the next frame.
+    box = trimesh.creation.box((0.2, 0.2, 0.2))
+    obj_box = SceneObject("box", box, make_T(t=(0.0, 0.0, 1.0)), instance_id=3)
+    before = renderer.render([obj_box], K, np.eye(4)).depth[v, u]
+    box.apply_translation((0.0, 0.0, 0.3))
+    after = renderer.render([obj_box], K, np.eye(4)).depth[v, u]
+    assert abs(before - 0.9) < 1e-4 and abs(after - 1.2) < 1e-4
 
 
 def test_invalid_inputs(sphere: trimesh.Trimesh) -> None:

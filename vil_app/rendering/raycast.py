@@ -76,6 +76,7 @@ class _MeshEntry:
     vertices: np.ndarray  # (V, 3) float32
     faces: np.ndarray  # (F, 3) uint32
     faces_tensor: object  # open3d.core.Tensor of faces
+    content_hash: int  # trimesh's (cached) content hash: an in-place edit invalidates the entry
 
 
 @dataclass
@@ -132,7 +133,8 @@ class Renderer:
 
         key = id(mesh)
         entry = self._meshes.get(key)
-        if entry is not None and entry.mesh is mesh:
+        content = hash(mesh)
+        if entry is not None and entry.mesh is mesh and entry.content_hash == content:
             self._meshes.move_to_end(key)
             return entry
         faces = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
@@ -143,6 +145,7 @@ class Renderer:
             vertices=np.ascontiguousarray(mesh.vertices, dtype=np.float32),
             faces=faces,
             faces_tensor=o3d.core.Tensor(faces),
+            content_hash=content,
         )
         self._meshes[key] = entry
         while len(self._meshes) > self.max_cached_meshes:
