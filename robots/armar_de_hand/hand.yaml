@@ -10,19 +10,19 @@ frame:
 closing_axis: [0.0, 1.0, 0.0]
 closing_note: the thumb (at -y, near the wrist) and the four fingers (knuckles at +y) close towards each
   other in the y-z plane; an object is squeezed along hand y
-grasp_centre: [0.0, 0.008, 0.035]
+grasp_centre: [0.0, 0.015, 0.03]
 grasp_centre_by_width:
   columns: [width, x, y, z]
   rows:
-  - [0.005, 0.012, 0.024, 0.045]
-  - [0.02, 0.008, 0.018, 0.04]
-  - [0.04, 0.0, 0.008, 0.032]
-  - [0.06, 0.0, 0.0, 0.034]
-  - [0.08, 0.0, -0.005, 0.042]
-  - [0.095, 0.0, -0.01, 0.05]
+  - [0.005, 0.012, 0.014, 0.05]
+  - [0.02, 0.0, 0.01, 0.02]
+  - [0.04, 0.0, 0.015, 0.03]
+  - [0.06, 0.0, 0.02, 0.04]
+  - [0.08, 0.0, 0.025, 0.05]
+  - [0.094, 0.0, 0.03, 0.05]
   note: right hand; mirror x for the left hand; interpolate linearly in width
 min_width: 0.004
-max_aperture: 0.095
+max_aperture: 0.094
 palm:
   size: [0.09, 0.1, 0.03]
   centre: [0.0, 0.0, -0.015]
@@ -94,7 +94,7 @@ keypoints:
   thumb_base: [0.02, -0.03671, -0.0005]
   thumb_middle: [0.02, -0.05618, 0.04556]
   thumb_tip: [0.02, -0.07176, 0.0824]
-  grasp_centre: [0.0, 0.008, 0.035]
+  grasp_centre: [0.0, 0.015, 0.03]
 keypoints_left:
   palm_centre: [0.0, 0.0, 0.0]
   wrist: [0.0, -0.1, -0.015]
@@ -117,4 +117,4 @@ keypoints_left:
   thumb_base: [-0.02, -0.03671, -0.0005]
   thumb_middle: [-0.02, -0.05618, 0.04556]
   thumb_tip: [-0.02, -0.07176, 0.0824]
-  grasp_centre: [0.0, 0.008, 0.035]
+  grasp_centre: [0.0, 0.015, 0.03]

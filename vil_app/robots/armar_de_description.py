@@ -207,19 +207,20 @@ def hand_keypoints(side: str = "right", h: HandSpec = HAND) -> dict[str, list[fl
 
 
 # Where an object of a given width (along the closing axis, +y) sits when the hand closes on it,
-# right hand. Thin objects are pinched between the thumb tip and the index/middle tips; wide
-# objects are wrapped in a power grasp against the palm. From the finger kinematics (planar FK
-# of the coupled closing); the simulated reference grasps (vil_app/sim/reference_grasps.py)
-# found the mug-rim pinch about 1 cm closer to the palm along y than this table says.
+# right hand, with the approach pre-shape (thumb 0.35). Thin objects are pinched between the
+# thumb tip and the index/middle tips; wide ones are wrapped against the palm. Measured in SAPIEN:
+# the middle of the range of y offsets that succeeded when grasping cylinders of each width from
+# the side with the palm 2-17 mm off the surface, and the mug-rim scan for the thin wall
+# (vil_app/sim/reference_grasps.py). Objects wider than ~0.095 m collide with the open thumb.
 GRASP_CENTRE_BY_WIDTH: tuple[tuple[float, float, float, float], ...] = (
-    (0.005, 0.012, 0.024, 0.045),
-    (0.02, 0.008, 0.018, 0.04),
-    (0.04, 0.0, 0.008, 0.032),
-    (0.06, 0.0, 0.0, 0.034),
-    (0.08, 0.0, -0.005, 0.042),
-    (0.095, 0.0, -0.01, 0.05),
+    (0.005, 0.012, 0.014, 0.05),
+    (0.02, 0.0, 0.01, 0.02),
+    (0.04, 0.0, 0.015, 0.03),
+    (0.06, 0.0, 0.02, 0.04),
+    (0.08, 0.0, 0.025, 0.05),
+    (0.094, 0.0, 0.03, 0.05),
 )
-GRASP_CENTRE_NOMINAL = (0.0, 0.008, 0.035)
+GRASP_CENTRE_NOMINAL = (0.0, 0.015, 0.03)
 
 
 def hand_yaml(h: HandSpec = HAND) -> dict:
@@ -240,7 +241,7 @@ def hand_yaml(h: HandSpec = HAND) -> dict:
             "note": "right hand; mirror x for the left hand; interpolate linearly in width",
         },
         "min_width": 0.004,
-        "max_aperture": 0.095,
+        "max_aperture": 0.094,
         "palm": {"size": [2 * h.palm_half_x, h.palm_y[1] - h.palm_y[0], h.palm_thickness], "centre": [0.0, sum(h.palm_y) / 2, -h.palm_thickness / 2]},
         "wrist": [0.0, h.wrist_y, h.wrist_z],
         "fingers": {

@@ -1,0 +1,277 @@
+"""Rearrangement trials (pour, place) and their success checks on final poses.
+
+- **pour**: the grasped source is tilted over the target so that its opening points down
+  (tilted more than ``min_tilt_deg`` from upright) and the opening's centre is above the target's
+  opening, inside its rim (radially, with a margin) and not far above it.
+- **place**: the source was released upright inside the container and rests there: upright
+  within ``max_tilt_deg``, its footprint inside the container's inner footprint, no
+  penetration of the container beyond ``max_penetration``, and it moved less than
+  ``max_rest_motion`` during the last second.
+
+Openings: a category's canonical frame is upright with the opening at the top (mug, bowl,
+bottle, container), so the opening centre is the top of the mesh on its axis.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import trimesh
+
+from vil_app.errors import VilError
+from vil_app.geometry.se3 import apply_T, invert_T, make_T
+from vil_app.objects.base import ObjectInstance
+from vil_app.sim.hand import FloatingHand
+from vil_app.sim.scene import PhysicsConfig, T_from_pose, add_mesh_actor, add_table, make_scene, rigid_body
+
+TaskKind = Literal["pour", "place"]
+TASK_KINDS: tuple[str, ...] = ("pour", "place")
+
+
+@dataclass(frozen=True)
+class RearrangeCheckConfig:
+    min_tilt_deg: float = 95.0  # pour: source axis at least this far from upright
+    rim_margin: float = 0.01  # pour: opening centre this far inside the target rim
+    max_height_above_rim: float = 0.2  # pour: opening centre at most this far above the rim
+    max_tilt_deg: float = 15.0  # place: upright tolerance
+    max_penetration: float = 0.004  # place: m
+    max_rest_motion: float = 0.005  # place: m during the last second
+    footprint_margin: float = 0.0  # place: m inside the container's inner footprint
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    success: bool
+    reason: str
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+def opening_centre(obj: ObjectInstance) -> np.ndarray:
+    """The centre of the object's opening in its canonical frame (top of the mesh, on the axis)."""
+    return np.array([0.0, 0.0, float(obj.mesh.bounds[1, 2])])
+
+
+def rim_radius(obj: ObjectInstance, band: float = 0.01) -> float:
+    """Inner radius of the opening: smallest radial distance of the top-band vertices (the
+    handle of a mug does not reach the top band)."""
+    v = np.asarray(obj.mesh.vertices)
+    top = v[v[:, 2] > obj.mesh.bounds[1, 2] - band]
+    rho = np.linalg.norm(top[:, :2], axis=1)
+    return float(np.min(rho)) if len(rho) else 0.0
+
+
+def inner_footprint(obj: ObjectInstance, band: float = 0.01) -> np.ndarray:
+    """Axis-aligned inner opening of a container in its frame ``[[xmin, ymin], [xmax, ymax]]``
+    from the top-band vertices closest to the axis in +-x and +-y."""
+    v = np.asarray(obj.mesh.vertices)
+    top = v[v[:, 2] > obj.mesh.bounds[1, 2] - band]
+    x_in = top[np.abs(top[:, 1]) < np.abs(top[:, 0])]
+    y_in = top[np.abs(top[:, 0]) <= np.abs(top[:, 1])]
+    xmax = float(np.min(x_in[x_in[:, 0] > 0, 0])) if np.any(x_in[:, 0] > 0) else 0.0
+    xmin = float(np.max(x_in[x_in[:, 0] < 0, 0])) if np.any(x_in[:, 0] < 0) else 0.0
+    ymax = float(np.min(y_in[y_in[:, 1] > 0, 1])) if np.any(y_in[:, 1] > 0) else 0.0
+    ymin = float(np.max(y_in[y_in[:, 1] < 0, 1])) if np.any(y_in[:, 1] < 0) else 0.0
+    return np.array([[xmin, ymin], [xmax, ymax]])
+
+
+def _tilt_deg(T_world_obj: np.ndarray) -> float:
+    z = T_world_obj[:3, 2]
+    return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
+
+
+def check_pour(
+    source: ObjectInstance,
+    target: ObjectInstance,
+    T_world_source: np.ndarray,
+    T_world_target: np.ndarray,
+    cfg: RearrangeCheckConfig = RearrangeCheckConfig(),
+) -> CheckResult:
+    """Is the source held so that it pours into the target? (pure check on final poses)"""
+    tilt = _tilt_deg(np.asarray(T_world_source))
+    p = apply_T(invert_T(np.asarray(T_world_target)) @ np.asarray(T_world_source), opening_centre(source)[None])[0]
+    r = float(np.linalg.norm(p[:2]))
+    r_rim = rim_radius(target)
+    h_rim = float(target.mesh.bounds[1, 2])
+    target_tilt = _tilt_deg(np.asarray(T_world_target))
+    m = {"tilt_deg": tilt, "radial": r, "rim_radius": r_rim, "height_above_rim": float(p[2] - h_rim), "target_tilt_deg": target_tilt}
+    if target_tilt > 30.0:
+        return CheckResult(False, "target_tipped_over", m)
+    if tilt < cfg.min_tilt_deg:
+        return CheckResult(False, "not_tilted", m)
+    if r > r_rim - cfg.rim_margin:
+        return CheckResult(False, "outside_rim", m)
+    if p[2] < h_rim - 0.02:
+        return CheckResult(False, "inside_target", m)
+    if p[2] > h_rim + cfg.max_height_above_rim:
+        return CheckResult(False, "too_high", m)
+    return CheckResult(True, "success", m)
+
+
+def check_place(
+    source: ObjectInstance,
+    target: ObjectInstance,
+    T_world_source: np.ndarray,
+    T_world_target: np.ndarray,
+    source_trajectory: np.ndarray | None = None,
+    cfg: RearrangeCheckConfig = RearrangeCheckConfig(),
+    n_points: int = 400,
+) -> CheckResult:
+    """Is the source resting upright inside the target? ``source_trajectory`` ``(T, 4, 4)``: the
+    source's poses during the last second (for the rest check; skipped when ``None``)."""
+    T_ws = np.asarray(T_world_source, dtype=np.float64)
+    T_wt = np.asarray(T_world_target, dtype=np.float64)
+    tilt = _tilt_deg(T_ws)
+    T_ts = invert_T(T_wt) @ T_ws
+    rng = np.random.default_rng(0)
+    pts_s, _ = trimesh.sample.sample_surface(source.mesh, n_points, seed=int(rng.integers(1 << 31)))
+    pts_t = apply_T(T_ts, np.asarray(pts_s))  # source surface in the target frame
+    fp = inner_footprint(target)
+    base = apply_T(T_ts, np.zeros((1, 3)))[0]
+    sd = trimesh.proximity.signed_distance(target.mesh, pts_t)  # > 0 inside the target's solid
+    pen = float(max(0.0, np.max(sd)))
+    motion = 0.0
+    if source_trajectory is not None and len(source_trajectory) > 1:
+        tr = np.asarray(source_trajectory)[:, :3, 3]
+        motion = float(np.max(np.linalg.norm(tr - tr[-1], axis=1)))
+    m = {"tilt_deg": tilt, "penetration": pen, "rest_motion": motion, "base_x": float(base[0]), "base_y": float(base[1]), "base_z": float(base[2])}
+    inside_xy = np.all(pts_t[:, :2] >= fp[0] + cfg.footprint_margin - 1e-3) and np.all(pts_t[:, :2] <= fp[1] - cfg.footprint_margin + 1e-3)
+    low_pts = pts_t[pts_t[:, 2] < np.percentile(pts_t[:, 2], 10)]
+    inside_xy = inside_xy or bool(
+        np.all(low_pts[:, :2] >= fp[0] - 1e-3) and np.all(low_pts[:, :2] <= fp[1] + 1e-3)
+    )
+    if tilt > cfg.max_tilt_deg:
+        return CheckResult(False, "not_upright", m)
+    if not (fp[0, 0] < base[0] < fp[1, 0] and fp[0, 1] < base[1] < fp[1, 1]) or not inside_xy:
+        return CheckResult(False, "outside_container", m)
+    if base[2] > float(target.mesh.bounds[1, 2]):
+        return CheckResult(False, "not_inside", m)
+    if pen > cfg.max_penetration:
+        return CheckResult(False, "penetration", m)
+    if motion > cfg.max_rest_motion:
+        return CheckResult(False, "not_at_rest", m)
+    return CheckResult(True, "success", m)
+
+
+@dataclass(frozen=True)
+class RearrangeTrialConfig:
+    side: str = "right"
+    table_height: float = 0.75
+    start_offset: tuple[float, float, float] = (-0.25, 0.0, 0.2)  # source start, from the target
+    move_time: float = 1.5  # s per segment
+    via_height: float = 0.12  # above the goal before descending
+    hold_time: float = 0.5  # pour: s at the goal
+    release_rest_time: float = 1.0  # place: s of rest after releasing
+    retreat: float = 0.1  # m back along -approach after releasing
+    check: RearrangeCheckConfig = field(default_factory=RearrangeCheckConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+
+
+@dataclass(frozen=True)
+class RearrangeTrialResult:
+    success: bool
+    reason: str
+    grasp_held: bool
+    T_world_source: np.ndarray
+    T_world_target: np.ndarray
+    check: CheckResult | None
+    wall_time: float
+
+
+def _slerp_T(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    R = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]])))([s]).as_matrix()[0]
+    return make_T(R, T0[:3, 3] + (T1[:3, 3] - T0[:3, 3]) * s)
+
+
+def run_rearrange_trial(
+    task_kind: str,
+    source: ObjectInstance,
+    target: ObjectInstance,
+    T_src_hand: np.ndarray,
+    T_world_target: np.ndarray,
+    T_target_source_goal: np.ndarray,
+    cfg: RearrangeTrialConfig = RearrangeTrialConfig(),
+    seed: int = 0,
+) -> RearrangeTrialResult:
+    """Grasp the source with the floating hand (``T_src_hand``), carry it to
+    ``T_world_target @ T_target_source_goal`` and pour or place; the target rests on a table
+    (``T_world_target`` should put its base on the table top, ``cfg.table_height``)."""
+    if task_kind not in TASK_KINDS:
+        raise VilError(f"unknown task kind {task_kind!r}; known: {', '.join(TASK_KINDS)}")
+    t_wall = time.perf_counter()
+    del seed  # the trial has no random choices; kept for a uniform trial signature
+    scene = make_scene(cfg.physics)
+    dt = scene.get_timestep()
+    T_wt = np.asarray(T_world_target, dtype=np.float64)
+    add_table(scene, (float(T_wt[0, 3]), float(T_wt[1, 3])), (0.8, 1.2, cfg.table_height), cfg.physics)
+    tgt = add_mesh_actor(scene, target.mesh, "target", T_wt, cfg.physics)
+    T_ws0 = make_T(t=T_wt[:3, 3] + np.asarray(cfg.start_offset))
+    src = add_mesh_actor(scene, source.mesh, "source", T_ws0, cfg.physics)
+    src_body = rigid_body(src)
+    src_body.set_disable_gravity(True)
+    T_wh0 = T_ws0 @ np.asarray(T_src_hand, dtype=np.float64)
+    T_goal_src = T_wt @ np.asarray(T_target_source_goal, dtype=np.float64)
+    T_wh_goal = T_goal_src @ np.asarray(T_src_hand, dtype=np.float64)
+    # virtual-joint reference half-way in rotation so that the Euler angles stay moderate
+    T_ref = _slerp_T(T_wh0, T_wh_goal, 0.5)
+    T_ref[:3, 3] = T_wh0[:3, 3]
+    hand = FloatingHand(scene, cfg.side, cfg.physics)
+    hand.T_world_ref = T_ref
+    off0 = hand.offset_for(T_wh0)
+    hand.reset(T_ref, off0)
+    hand.fingers.set(0.0, 0.35)
+
+    def steps(n: int) -> None:
+        for _ in range(n):
+            scene.step()
+
+    steps(5)
+    n = int(0.5 / dt)
+    for i in range(n):
+        s = (i + 1) / n
+        hand.fingers.set(s, 0.35 + 0.65 * s)
+        steps(1)
+    steps(int(0.15 / dt))
+    src_body.set_disable_gravity(False)
+    src_body.wake_up()
+    steps(int(0.2 / dt))
+
+    def move(T_a: np.ndarray, T_b: np.ndarray, seconds: float) -> None:
+        k = max(1, int(round(seconds / dt)))
+        for i in range(k):
+            s = (i + 1) / k
+            s = 10 * s**3 - 15 * s**4 + 6 * s**5
+            hand.set_float_target(hand.offset_for(_slerp_T(T_a, T_b, s)))
+            steps(1)
+
+    T_up = T_wh0.copy()
+    T_up[2, 3] += cfg.via_height
+    move(T_wh0, T_up, cfg.move_time * 0.5)
+    T_via = T_wh_goal.copy()
+    T_via[2, 3] += cfg.via_height
+    move(T_up, T_via, cfg.move_time)
+    move(T_via, T_wh_goal, cfg.move_time * 0.6)
+    T_palm_src = invert_T(hand.T_world_palm()) @ T_from_pose(src.pose)
+    held = bool(np.linalg.norm(T_palm_src[:3, 3] - invert_T(np.asarray(T_src_hand))[:3, 3]) < 0.03)
+    if task_kind == "pour":
+        steps(int(cfg.hold_time / dt))
+        res = check_pour(source, target, T_from_pose(src.pose), T_from_pose(tgt.pose), cfg.check)
+    else:
+        n = int(0.4 / dt)
+        for i in range(n):
+            s = (i + 1) / n
+            hand.fingers.set(1.0 - s, 1.0 - 0.65 * s)
+            steps(1)
+        T_back = T_wh_goal @ make_T(t=[0.0, 0.0, -cfg.retreat])
+        move(T_wh_goal, T_back, 0.5)
+        traj = []
+        for _ in range(int(cfg.release_rest_time / dt)):
+            steps(1)
+            traj.append(T_from_pose(src.pose))
+        res = check_place(source, target, T_from_pose(src.pose), T_from_pose(tgt.pose), np.array(traj[-int(1.0 / dt):]), cfg.check)
+    reason = res.reason if held else f"dropped_in_transport:{res.reason}"
+    return RearrangeTrialResult(res.success and held, reason if not res.success or not held else "success", held, T_from_pose(src.pose), T_from_pose(tgt.pose), res, time.perf_counter() - t_wall)
