@@ -16,7 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Literal
+from collections.abc import Callable, Iterator
+from typing import Any, Literal
 
 import numpy as np
 import trimesh
@@ -216,55 +217,65 @@ def grasp_in_object(
     raise VilError(f"unknown grasp kind {task.grasp!r}")
 
 
+def _joint_of_finger() -> np.ndarray:
+    out = np.zeros(hh.N_JOINTS, dtype=int)
+    for f, idx in enumerate(hh.FINGER_JOINTS):
+        out[list(idx)] = f
+    return out
+
+
 def close_fingers(
     T_obj_wrist: np.ndarray,
     q_open: np.ndarray,
     q_closed: np.ndarray,
     shape: _Shape,
     side: hh.HandSide = "right",
-    steps: int = 32,
+    steps: int = 24,
+    refine: int = 8,
     margin: float = 0.0005,
 ) -> np.ndarray:
     """Close every finger from ``q_open`` towards ``q_closed`` until its capsules touch the object
-    (signed distance of a capsule axis point <= its radius + ``margin``); a finger whose
-    proximal phalanx touches keeps curling its distal joints. Returns the joint vector."""
-    q = q_open.copy()
+    (signed distance of a capsule axis point <= its radius + ``margin``), searched on a coarse
+    grid then refined; a finger whose proximal phalanx touches keeps curling its distal joints.
+    Returns the joint vector."""
     radii = hh.segment_radii()
     seg_finger = hh.finger_of_segment()
-    c = np.linspace(0.0, 1.0, steps + 1)
+    joint_finger = _joint_of_finger()
 
-    def first_contact(q_from: np.ndarray, q_to: np.ndarray, joints_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        Q = q_from[None] + c[:, None] * ((q_to - q_from) * joints_mask)[None]
-        pts, _ = hh.capsule_samples(np.repeat(T_obj_wrist[None], len(c), axis=0), Q, side)
-        d = shape.sdf(pts) - radii[None, :, None]  # (C, 15, P)
-        seg_hit = (d <= margin).any(axis=2)  # (C, 15)
-        c_stop = np.ones(5)
+    def search(q_from: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Largest closing fraction per finger without contact, and the segment that touches."""
+        lo, hi = np.zeros(5), np.ones(5)
         seg_at = np.full(5, -1)
-        for f in range(5):
-            hits = seg_hit[:, seg_finger == f]
-            rows = np.nonzero(hits.any(axis=1))[0]
-            if len(rows):
+        for it, n in enumerate((steps, refine)):
+            grid = lo[None, :] + np.linspace(0.0, 1.0, n + 1)[:, None] * (hi - lo)[None, :]  # (C, 5)
+            Q = q_from[None] + grid[:, joint_finger] * delta[None]
+            pts, _ = hh.capsule_samples(np.repeat(T_obj_wrist[None], len(grid), axis=0), Q, side)
+            hit = ((shape.sdf(pts) - radii[None, :, None]) <= margin).any(axis=2)  # (C, 15)
+            new_lo, new_hi = lo.copy(), hi.copy()
+            for f in range(5):
+                rows = np.nonzero(hit[:, seg_finger == f].any(axis=1))[0]
+                if len(rows) == 0:
+                    new_lo[f] = new_hi[f] = hi[f] if it else 1.0
+                    continue
                 k = max(rows[0] - 1, 0)
-                c_stop[f] = c[k]
-                seg_at[f] = int(np.nonzero(hits[rows[0]])[0][0])
-        return c_stop, seg_at
+                new_lo[f], new_hi[f] = grid[k, f], grid[min(k + 1, len(grid) - 1), f]
+                if it == 0:
+                    seg_at[f] = int(np.nonzero(hit[rows[0], seg_finger == f])[0][0])
+            lo, hi = new_lo, new_hi
+        return lo, seg_at
 
-    mask_all = np.ones(hh.N_JOINTS)
-    c_stop, seg_at = first_contact(q, q_closed, mask_all)
-    for f, idx in enumerate(hh.FINGER_JOINTS):
-        idx_a = np.asarray(idx)
-        q[idx_a] = q_open[idx_a] + c_stop[f] * (q_closed[idx_a] - q_open[idx_a])
-    # second pass: fingers stopped on their proximal phalanx keep curling the distal joints
-    mask = np.zeros(hh.N_JOINTS)
+    delta = q_closed - q_open
+    c, seg_at = search(q_open, delta)
+    q = q_open + c[joint_finger] * delta
+    # fingers stopped on their proximal phalanx keep curling the two distal joints
+    distal = np.zeros(hh.N_JOINTS)
     for f, idx in enumerate(hh.FINGER_JOINTS):
         if seg_at[f] == 0:
-            mask[list(idx[2:])] = 1.0
-    if mask.any():
-        c2, _ = first_contact(q, q_closed, mask)
-        for f, idx in enumerate(hh.FINGER_JOINTS):
-            if seg_at[f] == 0:
-                idx_a = np.asarray(idx[2:])
-                q[idx_a] = q[idx_a] + c2[f] * (q_closed[idx_a] - q[idx_a])
+            distal[list(idx[2:])] = 1.0
+    if distal.any():
+        delta2 = (q_closed - q) * distal
+        c2, _ = search(q, delta2)
+        q = q + c2[joint_finger] * delta2
     return q
 
 
@@ -393,7 +404,35 @@ def _table_meshes() -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
     return table, floor
 
 
-def plan_demo(cfg: SynthConfig) -> dict:
+@dataclass(frozen=True, eq=False)
+class DemoPlan:
+    """The planned demonstration (before rendering): scene, per-frame hand and object poses."""
+
+    task: SynthTask
+    source: ObjectInstance
+    target: ObjectInstance
+    source_index: int
+    target_index: int
+    T_world_cam: np.ndarray
+    T_world_palm: np.ndarray
+    T_world_wrist: np.ndarray
+    joints: np.ndarray
+    keypoints: np.ndarray
+    T_world_source: np.ndarray
+    T_world_target: np.ndarray
+    t_grasp: int
+    t_release: int
+    T_obj_palm: np.ndarray
+    grasp_type: str
+    forearm_dirs: np.ndarray
+    finger_penetration_m: float
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.T_world_palm)
+
+
+def plan_demo(cfg: SynthConfig) -> DemoPlan:
     """Plan the whole demonstration (no rendering): scene, per-frame hand and object poses."""
     task = TASKS.get(cfg.task)
     rng = np.random.default_rng([cfg.seed, 7231])
@@ -523,9 +562,16 @@ def plan_demo(cfg: SynthConfig) -> dict:
 
     palm_of = lambda T_obj: T_obj @ T_obj_palm  # noqa: E731
 
-    def segment(T_a: np.ndarray, T_b: np.ndarray, q_a: np.ndarray, q_b: np.ndarray, n: int, att: bool) -> None:
+    def segment(T_a: np.ndarray, T_b: np.ndarray, q_a: np.ndarray, q_b: np.ndarray, n: int, att: bool,
+                arc: float = 0.0) -> None:
+        """Minimum-jerk move; ``arc`` (m) bows the path upwards (and a little sideways) mid-way."""
         s = _min_jerk(np.arange(1, n + 1) / n)
         poses = _interp_pose(T_a, T_b, s)
+        if arc:
+            side = np.cross(UP, T_b[:3, 3] - T_a[:3, 3])
+            side = side / max(np.linalg.norm(side), 1e-9)
+            bow = UP + side * rng.uniform(-0.3, 0.3)
+            poses[:, :3, 3] += np.sin(np.pi * s)[:, None] * arc * bow
         for k in range(n):
             frames_pose.append(poses[k])
             frames_q.append(q_a + s[k] * (q_b - q_a))
@@ -536,12 +582,12 @@ def plan_demo(cfg: SynthConfig) -> dict:
         frames_pose.append(T_rest)
         frames_q.append(q_rest)
         attached.append(False)
-    segment(T_rest, T_pre, q_rest, q_pre, dur(1.0), False)
+    segment(T_rest, T_pre, q_rest, q_pre, dur(1.0), False, arc=rng.uniform(0.02, 0.06))
     segment(T_pre, T_world_palm_grasp, q_pre, q_pre, dur(0.5), False)
     segment(T_world_palm_grasp, T_world_palm_grasp, q_pre, q_grasp, dur(0.3), False)
     t_grasp = len(frames_pose)
     segment(T_world_palm_grasp, palm_of(T_lift_obj), q_grasp, q_grasp, dur(0.5), True)
-    segment(palm_of(T_lift_obj), palm_of(task_keys[0]), q_grasp, q_grasp, dur(1.0), True)
+    segment(palm_of(T_lift_obj), palm_of(task_keys[0]), q_grasp, q_grasp, dur(1.0), True, arc=rng.uniform(0.01, 0.04))
     if task.kind == "place":
         segment(palm_of(task_keys[0]), palm_of(task_keys[1]), q_grasp, q_grasp, dur(0.6), True)
         t_release = len(frames_pose) - 1
@@ -549,7 +595,7 @@ def plan_demo(cfg: SynthConfig) -> dict:
         segment(T_placed, T_placed, q_grasp, q_pre, dur(0.25), False)
         T_away = T_placed.copy()
         T_away[:3, 3] += -T_placed[:3, 2] * 0.08 + UP * 0.08
-        segment(T_placed, T_away, q_pre, hh.preshape("open"), dur(0.6), False)
+        segment(T_placed, T_away, q_pre, hh.preshape("open"), dur(0.6), False, arc=rng.uniform(0.0, 0.03))
     else:
         segment(palm_of(task_keys[0]), palm_of(task_keys[1]), q_grasp, q_grasp, dur(0.8), True)
         t_release = len(frames_pose) - 1
@@ -576,15 +622,16 @@ def plan_demo(cfg: SynthConfig) -> dict:
     forearm_dirs = elbows - T_world_wrist[:, :3, 3]
     forearm_dirs /= np.linalg.norm(forearm_dirs, axis=1, keepdims=True)
 
-    return dict(
-        task=task, src=src, tgt=tgt, i_s=i_s, i_t=i_t, T_world_cam=T_world_cam, T_world_palm=T_world_palm,
-        T_world_wrist=T_world_wrist, joints=joints, keypoints=keypoints, T_world_source=T_world_source,
-        T_world_target=T_world_target, t_grasp=t_grasp, t_release=t_release, T_obj_palm=T_obj_palm,
-        grasp_type=grasp_type, forearm_dirs=forearm_dirs, penetration=penetration, rng=rng,
+    return DemoPlan(
+        task=task, source=src, target=tgt, source_index=i_s, target_index=i_t, T_world_cam=T_world_cam,
+        T_world_palm=T_world_palm, T_world_wrist=T_world_wrist, joints=joints, keypoints=keypoints,
+        T_world_source=T_world_source, T_world_target=T_world_target, t_grasp=int(t_grasp),
+        t_release=int(t_release), T_obj_palm=T_obj_palm, grasp_type=grasp_type, forearm_dirs=forearm_dirs,
+        finger_penetration_m=penetration,
     )
 
 
-def _render_frames(cfg: SynthConfig, plan: dict, K: Intrinsics):
+def _render_frames(cfg: SynthConfig, plan: DemoPlan, K: Intrinsics) -> Iterator[tuple[int, Any, trimesh.Trimesh, tuple]]:
     """Yield (index, RGBDFrame, hand mesh) for every frame of the plan."""
     from vil_app.rendering.noise import DepthNoise
     from vil_app.rendering.raycast import Renderer, SceneObject
@@ -602,16 +649,16 @@ def _render_frames(cfg: SynthConfig, plan: dict, K: Intrinsics):
     noise = DepthNoise() if cfg.depth_noise else None
     rng_noise = np.random.default_rng([cfg.seed, 4242])
     skin = tuple(int(np.clip(c + d, 0, 255)) for c, d in zip(hh.SKIN_RGB, rng_tex.integers(-20, 20, 3)))
-    for i in range(len(plan["T_world_palm"])):
-        hand = hh.hand_mesh(plan["T_world_wrist"][i], plan["joints"][i], forearm_dir_world=plan["forearm_dirs"][i])
+    for i in range(plan.n_frames):
+        hand = hh.hand_mesh(plan.T_world_wrist[i], plan.joints[i], forearm_dir_world=plan.forearm_dirs[i])
         objs = [
             SceneObject("table", table, np.eye(4), texture=wood, instance_id=1),
             SceneObject("floor", floor, np.eye(4), texture=floor_tex, instance_id=5),
-            SceneObject("source", plan["src"].mesh, plan["T_world_source"][i], color=c_src, instance_id=2),
-            SceneObject("target", plan["tgt"].mesh, plan["T_world_target"][i], color=c_tgt, instance_id=3),
+            SceneObject("source", plan.source.mesh, plan.T_world_source[i], color=c_src, instance_id=2),
+            SceneObject("target", plan.target.mesh, plan.T_world_target[i], color=c_tgt, instance_id=3),
             SceneObject("hand", hand, np.eye(4), color=skin, instance_id=4),
         ]
-        fr = renderer.render(objs, K, plan["T_world_cam"], noise=noise, rng=rng_noise if noise else None, with_normals=False)
+        fr = renderer.render(objs, K, plan.T_world_cam, noise=noise, rng=rng_noise if noise else None, with_normals=False)
         yield i, fr, hand, (c_src, c_tgt, skin)
 
 
@@ -622,15 +669,15 @@ def generate_demo(cfg: SynthConfig, out: Path, progress: bool = False) -> SynthR
     t0 = time.perf_counter()
     K = resolve_intrinsics(cfg.resolution)
     plan = plan_demo(cfg)
-    task: SynthTask = plan["task"]
+    task = plan.task
     out = Path(out)
-    n = len(plan["T_world_palm"])
+    n = plan.n_frames
     with atomic_dir(out) as tmp:
         spec = TaskSpec(task=task.name, kind=task.kind, source_category=task.source_category,
                         target_category=task.target_category, fps=float(cfg.fps), hand="right",
                         description=task.description + " (synthetic)", generated_by=cfg.command)
         write_task(tmp, spec)
-        write_camera(tmp, CameraSpec.from_intrinsics(K, cfg.depth_scale, plan["T_world_cam"]))
+        write_camera(tmp, CameraSpec.from_intrinsics(K, cfg.depth_scale, plan.T_world_cam))
         rec = None
         if cfg.rrd:
             from vil_app.viz.blueprint import send_blueprint
@@ -651,11 +698,11 @@ def generate_demo(cfg: SynthConfig, out: Path, progress: bool = False) -> SynthR
             if rec is not None:
                 _log_frame(rec, i, fr, hand, plan, K, colors, cfg)
         gt = GroundTruth(
-            side="right", grasp_type=plan["grasp_type"], T_world_wrist=plan["T_world_wrist"],
-            T_world_palm=plan["T_world_palm"], joints=plan["joints"], keypoints_world=plan["keypoints"],
-            T_world_source=plan["T_world_source"], T_world_target=plan["T_world_target"],
-            t_grasp=int(plan["t_grasp"]), t_release=int(plan["t_release"]), T_obj_palm=plan["T_obj_palm"],
-            source=_gt_object("source", plan["src"], plan["i_s"]), target=_gt_object("target", plan["tgt"], plan["i_t"]),
+            side="right", grasp_type=plan.grasp_type, T_world_wrist=plan.T_world_wrist,
+            T_world_palm=plan.T_world_palm, joints=plan.joints, keypoints_world=plan.keypoints,
+            T_world_source=plan.T_world_source, T_world_target=plan.T_world_target,
+            t_grasp=plan.t_grasp, t_release=plan.t_release, T_obj_palm=plan.T_obj_palm,
+            source=_gt_object("source", plan.source, plan.source_index), target=_gt_object("target", plan.target, plan.target_index),
         )
         write_ground_truth(tmp, gt)
         atomic_save_npz(tmp / "ground_truth" / "seg.npz", seg=segs,
@@ -664,12 +711,12 @@ def generate_demo(cfg: SynthConfig, out: Path, progress: bool = False) -> SynthR
             from vil_app.viz.core import close_recording
 
             close_recording(rec)
-    clearance = float((plan["keypoints"][..., 2]).min())
-    return SynthResult(path=out, ground_truth=gt, n_frames=n, max_finger_penetration_m=plan["penetration"],
+    clearance = float((plan.keypoints[..., 2]).min())
+    return SynthResult(path=out, ground_truth=gt, n_frames=n, max_finger_penetration_m=plan.finger_penetration_m,
                        min_hand_table_clearance_m=clearance, seconds=time.perf_counter() - t0)
 
 
-def _log_frame(rec, i: int, fr, hand: trimesh.Trimesh, plan: dict, K: Intrinsics, colors, cfg: SynthConfig) -> None:
+def _log_frame(rec: Any, i: int, fr: Any, hand: trimesh.Trimesh, plan: DemoPlan, K: Intrinsics, colors: tuple, cfg: SynthConfig) -> None:
     from vil_app.viz.core import TIMELINE_FRAME, log_mesh, log_pose
     from vil_app.viz.hand import log_hand_skeleton
     from vil_app.viz.rgbd import log_rgbd
@@ -678,11 +725,11 @@ def _log_frame(rec, i: int, fr, hand: trimesh.Trimesh, plan: dict, K: Intrinsics
     if i == 0:
         table, _ = _table_meshes()
         log_mesh(rec, "demo/table", table, color=(170, 130, 90))
-        log_mesh(rec, "demo/objects/source/mesh", plan["src"].mesh, color=c_src)
-        log_mesh(rec, "demo/objects/target/mesh", plan["tgt"].mesh, color=c_tgt)
+        log_mesh(rec, "demo/objects/source/mesh", plan.source.mesh, color=c_src)
+        log_mesh(rec, "demo/objects/target/mesh", plan.target.mesh, color=c_tgt)
     rec.set_time(TIMELINE_FRAME, sequence=i)
-    log_rgbd(rec, "demo/camera", fr, K, plan["T_world_cam"], jpeg_quality=85, depth_scale=cfg.depth_scale)
-    log_hand_skeleton(rec, "demo/hand", plan["keypoints"][i])
+    log_rgbd(rec, "demo/camera", fr, K, plan.T_world_cam, jpeg_quality=85, depth_scale=cfg.depth_scale)
+    log_hand_skeleton(rec, "demo/hand", plan.keypoints[i])
     log_mesh(rec, "demo/hand/mesh", hand, color=skin, static=False)
-    log_pose(rec, "demo/objects/source", plan["T_world_source"][i])
-    log_pose(rec, "demo/objects/target", plan["T_world_target"][i])
+    log_pose(rec, "demo/objects/source", plan.T_world_source[i])
+    log_pose(rec, "demo/objects/target", plan.T_world_target[i])
