@@ -37,7 +37,7 @@ def test_recording_holds_camera_hand_and_axes(tmp_path: Path) -> None:
     rec = open_recording("vil-app-test", path)
     send_blueprint(rec, "demo")
     log_mesh(rec, "demo/objects/source", ball)
-    log_segmentation_labels(rec, "demo/camera", {2: "ball"})
+    log_segmentation_labels(rec, "demo/camera/seg", {2: "ball"})
     for i in range(3):
         set_frame(rec, i)
         set_sim_time(rec, i / 15.0)

@@ -68,7 +68,7 @@ def execute_blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Tabs(
             rrb.Horizontal(
-                rrb.Spatial3DView(name="world", origin="execute/world"),
+                rrb.Spatial3DView(name="world", origin="execute"),
                 _camera_views("execute/head_camera", "head camera"),
                 column_shares=[3, 2],
                 name="execution",

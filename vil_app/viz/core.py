@@ -52,7 +52,9 @@ def log_mesh(
     )
 
 
-def log_pose(rec: rr.RecordingStream, entity: str, T_parent_child: np.ndarray, static: bool = False) -> None:
+def log_pose(
+    rec: rr.RecordingStream, entity: str, T_parent_child: np.ndarray, static: bool = False
+) -> None:
     """Log a rigid transform from the entity's frame to its parent's."""
     T = np.asarray(T_parent_child, dtype=np.float64)
     rec.log(entity, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=static)
@@ -66,7 +68,11 @@ def log_points(
     radii: float = 0.002,
     static: bool = False,
 ) -> None:
-    rec.log(entity, rr.Points3D(np.asarray(points, dtype=np.float32), colors=colors, radii=radii), static=static)
+    rec.log(
+        entity,
+        rr.Points3D(np.asarray(points, dtype=np.float32), colors=colors, radii=radii),
+        static=static,
+    )
 
 
 def read_entity_paths(path: str | Path) -> set[str]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Mapping
 from typing import Any
 
@@ -72,7 +73,14 @@ def log_rgbd(
     d_units = np.clip(np.rint(d * depth_scale), 0, 65535).astype(np.uint16)
     rec.log(f"{entity_root}/depth", rr.DepthImage(d_units, meter=float(depth_scale)))
     if seg is not None:
-        rec.log(f"{entity_root}/seg", rr.SegmentationImage(np.asarray(seg).astype(np.uint16)))
+        seg_entity = f"{entity_root}/seg"
+        if seg_entity not in _SEG_CONTEXT.get(rec, set()):
+            # Background (id 0) transparent, unless log_segmentation_labels already ran here.
+            log_segmentation_labels(rec, seg_entity, {})
+        rec.log(seg_entity, rr.SegmentationImage(np.asarray(seg).astype(np.uint16)))
+
+
+_SEG_CONTEXT: weakref.WeakKeyDictionary[rr.RecordingStream, set[str]] = weakref.WeakKeyDictionary()
 
 
 def log_segmentation_labels(
@@ -82,13 +90,15 @@ def log_segmentation_labels(
     colors: Mapping[int, tuple[int, int, int]] | None = None,
 ) -> None:
     """Static annotation context naming the instance ids of a segmentation image; id 0
-    (background) is drawn transparent unless ``labels`` names it."""
+    (background) is drawn transparent unless ``labels`` names it. Log it at the segmentation
+    image's own entity (e.g. ``demo/camera/seg``): the nearest context wins."""
     infos = [] if 0 in labels else [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0, 0))]
     infos += [
         rr.AnnotationInfo(id=int(i), label=name, color=None if colors is None else colors.get(i))
         for i, name in sorted(labels.items())
     ]
     rec.log(entity, rr.AnnotationContext(infos), static=True)
+    _SEG_CONTEXT.setdefault(rec, set()).add(entity)
 
 
 def log_axes(
