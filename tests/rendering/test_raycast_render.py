@@ -146,3 +146,29 @@ def test_invalid_inputs(sphere: trimesh.Trimesh) -> None:
         render_rgbd([SceneObject("x", sphere, np.eye(4), instance_id=0)], K, np.eye(4))
     with pytest.raises(VilError, match="Generator"):
         render_rgbd(_sphere_scene(sphere), K, np.eye(4), noise=DepthNoise())
+
+
+def test_shadows_darken_the_table_under_an_object() -> None:
+    table = trimesh.creation.box((1.0, 1.0, 0.02))
+    plate = trimesh.creation.box((0.1, 0.1, 0.01))
+    # Camera looking straight down from 1 m; light from straight above.
+    T_cam = look_at(np.array([0.0, -0.3, 1.0]), np.zeros(3))
+    objs = [
+        SceneObject("table", table, make_T(t=(0, 0, -0.01)), color=(200, 200, 200), instance_id=1),
+        SceneObject("plate", plate, make_T(t=(0.0, 0.0, 0.3)), color=(50, 50, 200), instance_id=2),
+    ]
+    kb = Intrinsics.azure_kinect_nfov_binned()
+    up = (0.0, 0.0, 1.0)
+    plain = render_rgbd(objs, kb, T_cam, light=Light(direction_world=up, headlight=0.0))
+    shadowed = render_rgbd(
+        objs, kb, T_cam, light=Light(direction_world=up, headlight=0.0, shadows=True)
+    )
+    np.testing.assert_array_equal(plain.depth, shadowed.depth)
+    darker = (shadowed.rgb.astype(int).sum(-1) < plain.rgb.astype(int).sum(-1) - 60) & (
+        plain.seg == 1
+    )
+    # The shadow is the plate's footprint (0.1 m square) on the table: a few hundred pixels, and
+    # only table pixels are darkened; the plate itself stays lit.
+    assert 150 < darker.sum() < 2000
+    lit_plate = plain.seg == 2
+    np.testing.assert_array_equal(shadowed.rgb[lit_plate], plain.rgb[lit_plate])

@@ -50,12 +50,15 @@ class SceneObject:
 class Light:
     """A directional light plus ambient term. ``direction_world`` points from the surface towards
     the light; ``headlight`` adds a light along the viewing direction (keeps camera-facing
-    surfaces readable whatever the light direction)."""
+    surfaces readable whatever the light direction). ``shadows`` casts a second ray per lit
+    pixel towards the light (hard shadows of the directional light; costs a second ray cast)."""
 
     direction_world: tuple[float, float, float] = (0.35, -0.25, 1.0)
     ambient: float = 0.30
     diffuse: float = 0.55
     headlight: float = 0.20
+    shadows: bool = False
+    shadow_bias_m: float = 0.002
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,7 +128,7 @@ class Renderer:
     background: tuple[int, int, int] = (48, 52, 58)
     nthreads: int = 0
     smooth_normals: bool = False
-    max_cached_meshes: int = 64
+    max_cached_meshes: int = 256
     _meshes: OrderedDict[int, _MeshEntry] = field(default_factory=OrderedDict, repr=False)
 
     def _mesh_entry(self, mesh: trimesh.Trimesh) -> _MeshEntry:
@@ -236,6 +239,8 @@ class Renderer:
         lambert += normals[:, 2] * l_cam[2]
         lambert *= sign
         np.maximum(lambert, 0.0, out=lambert)
+        if light.shadows:
+            self._shadow(scene, lambert, normals, sign, dirs, depth, l_cam, light.shadow_bias_m)
         shade = np.float32(light.ambient) + np.float32(light.diffuse) * lambert
         if light.headlight > 0:
             shade += np.float32(light.headlight) * cos_inc
@@ -261,6 +266,33 @@ class Renderer:
                 cos_incidence=np.where(hit, cos_inc, 1.0).reshape(H, W),
             )
         return RGBDFrame(rgb=rgb, depth=depth, seg=seg.reshape(H, W), normals=normals_out)
+
+    def _shadow(
+        self,
+        scene: object,
+        lambert: np.ndarray,
+        normals: np.ndarray,
+        sign: np.ndarray,
+        dirs: np.ndarray,
+        depth: np.ndarray,
+        l_cam: np.ndarray,
+        bias: float,
+    ) -> None:
+        """Zero ``lambert`` (in place) where the way to the light is blocked."""
+        import open3d as o3d
+
+        lit = np.flatnonzero(lambert > 0)
+        if len(lit) == 0:
+            return
+        rays = np.empty((len(lit), 6), dtype=np.float32)
+        p = dirs.take(lit, axis=0)
+        p *= depth.take(lit)[:, None]
+        # Start just off the surface (along the camera-facing normal) to avoid self-shadowing.
+        p += normals.take(lit, axis=0) * (sign.take(lit) * np.float32(bias))[:, None]
+        rays[:, :3] = p
+        rays[:, 3:] = l_cam
+        blocked = scene.test_occlusions(o3d.core.Tensor(rays), nthreads=self.nthreads).numpy()
+        lambert[lit[blocked.astype(bool)]] = 0.0
 
     @staticmethod
     def _smooth(
