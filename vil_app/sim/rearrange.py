@@ -77,6 +77,19 @@ def inner_footprint(obj: ObjectInstance, band: float = 0.01) -> np.ndarray:
     return np.array([[xmin, ymin], [xmax, ymax]])
 
 
+def _depth_inside(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """How deep each point is inside the (watertight) mesh's solid; negative outside."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
+        o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)),
+    )
+    sd = scene.compute_signed_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy()
+    return -sd.astype(np.float64)  # Open3D: negative inside
+
+
 def _tilt_deg(T_world_obj: np.ndarray) -> float:
     z = T_world_obj[:3, 2]
     return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
@@ -130,8 +143,7 @@ def check_place(
     pts_t = apply_T(T_ts, np.asarray(pts_s))  # source surface in the target frame
     fp = inner_footprint(target)
     base = apply_T(T_ts, np.zeros((1, 3)))[0]
-    sd = trimesh.proximity.signed_distance(target.mesh, pts_t)  # > 0 inside the target's solid
-    pen = float(max(0.0, np.max(sd)))
+    pen = float(max(0.0, np.max(_depth_inside(target.mesh, pts_t))))
     motion = 0.0
     if source_trajectory is not None and len(source_trajectory) > 1:
         tr = np.asarray(source_trajectory)[:, :3, 3]
@@ -148,7 +160,9 @@ def check_place(
         return CheckResult(False, "outside_container", m)
     if base[2] > float(target.mesh.bounds[1, 2]):
         return CheckResult(False, "not_inside", m)
-    if pen > cfg.max_penetration:
+    below = float(-np.min(pts_t[:, 2]))  # below the container's base plane = through its floor
+    m["below_base"] = below
+    if pen > cfg.max_penetration or below > cfg.max_penetration:
         return CheckResult(False, "penetration", m)
     if motion > cfg.max_rest_motion:
         return CheckResult(False, "not_at_rest", m)

@@ -264,8 +264,10 @@ class RobotSim:
         T_pre = T_grasp @ make_T(t=[0.0, 0.0, -pregrasp_offset])
         T_lift = T_grasp.copy()
         T_lift[2, 3] += lift
+        T_above = T_pre.copy()
+        T_above[2, 3] += 0.15  # no collision-aware planner: come from above the objects
         self.set_hand(side, 0.0, preshape_thumb, 0.3)
-        self.execute_hand_poses(side, [T_pre], [1.5])
+        self.execute_hand_poses(side, [T_above, T_pre], [1.5, 1.0])
         self.execute_hand_poses(side, [T_grasp], [1.0])
         self.set_hand(side, 1.0, 1.0, 0.6)
         z0 = self.object_pose(object_name)[2, 3]
