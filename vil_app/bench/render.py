@@ -21,7 +21,7 @@ from vil_app.bench import BenchSuite
 from vil_app.geometry.se3 import make_T, rotvec_to_matrix
 from vil_app.rendering.camera import Intrinsics, look_at
 from vil_app.rendering.noise import DepthNoise
-from vil_app.rendering.raycast import Renderer, SceneObject
+from vil_app.rendering.raycast import Light, Renderer, SceneObject
 from vil_app.rendering.textures import WoodTexture
 
 TARGET_MS = 100.0
@@ -94,7 +94,9 @@ def _time_case(
     noise: DepthNoise | None,
     frames: int,
     seed: int,
+    light: Light | None = None,
 ) -> dict[str, Any]:
+    light = light or Light()
     rng = np.random.default_rng(seed)
     render_ms: list[float] = []
     cpu_ms: list[float] = []
@@ -104,7 +106,9 @@ def _time_case(
         hand = SceneObject("hand", poser.mesh(i), np.eye(4), color=(224, 172, 140), instance_id=9)
         t1 = time.perf_counter()
         c1 = time.process_time()
-        renderer.render((*scene.static_objects, hand), K, scene.T_world_cam, noise=noise, rng=rng)
+        renderer.render(
+            (*scene.static_objects, hand), K, scene.T_world_cam, noise=noise, rng=rng, light=light
+        )
         t2 = time.perf_counter()
         c2 = time.process_time()
         if i > 0:  # frame 0 warms the caches (rays, meshes)
@@ -115,6 +119,7 @@ def _time_case(
     return {
         "resolution": f"{K.width}x{K.height}",
         "noise": noise is not None,
+        "shadows": light.shadows,
         "frames": frames,
         "mean_ms": float(r.mean()),
         "median_ms": float(np.median(r)),
@@ -138,6 +143,20 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
     for K in (Intrinsics.azure_kinect_nfov(), Intrinsics.azure_kinect_nfov_binned()):
         for noise in (None, DepthNoise()):
             cases.append(_time_case(renderer, scene, poser, K, noise, frames, seed))
+    # Extra (not part of the target): hard shadows cost a second ray cast.
+    shadow_light = Light(shadows=True)
+    cases.append(
+        _time_case(
+            renderer,
+            scene,
+            poser,
+            Intrinsics.azure_kinect_nfov(),
+            DepthNoise(),
+            frames,
+            seed,
+            light=shadow_light,
+        )
+    )
 
     load_after = os.getloadavg()[0]
     table = Table(
@@ -151,7 +170,7 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
     for c in cases:
         table.add_row(
             c["resolution"],
-            "yes" if c["noise"] else "no",
+            ("yes" if c["noise"] else "no") + (" + shadows" if c["shadows"] else ""),
             str(c["frames"]),
             f"{c['mean_ms']:.1f}",
             f"{c['median_ms']:.1f}",
@@ -161,7 +180,7 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 30) -> dict[str, An
             f"{c['hand_mesh_median_ms']:.1f}",
         )
     Console().print(table)
-    full = [c for c in cases if c["resolution"] == "640x576"]
+    full = [c for c in cases if c["resolution"] == "640x576" and not c["shadows"]]
     worst_median = max(c["median_ms"] for c in full)
     return {
         "suite": "render",
