@@ -74,9 +74,15 @@ class WoodTexture:
         n = raster.shape[0]
         # The raster covers [-tile/2, tile/2)^2 (the wrap seam lies outside a table centred on
         # the origin); the shift by whole tiles makes truncation equal floor (within +-100 tiles).
+        inv = np.float32(1.0 / self.resolution_m)
         shift = np.float32(100 * n + n // 2)
-        ij = (points_obj[:, :2] * np.float32(1.0 / self.resolution_m) + shift).astype(np.int32) % n
-        return raster.reshape(-1, 3)[ij[:, 1] * n + ij[:, 0]]
+        ix = (points_obj[:, 0] * inv + shift).astype(np.int32)
+        iy = (points_obj[:, 1] * inv + shift).astype(np.int32)
+        ix %= n
+        iy %= n
+        iy *= n
+        iy += ix
+        return raster.reshape(-1, 3).take(iy, axis=0)
 
 
 @functools.lru_cache(maxsize=8)
