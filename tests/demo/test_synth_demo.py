@@ -10,9 +10,9 @@ import pytest
 
 from vil_app.demo.format import load_demo, validate_demo
 from vil_app.demo.ground_truth import load_ground_truth
-from vil_app.demo.synth import SynthResult, _Shape, generate_demo, resolve_intrinsics
+from vil_app.demo.synth import SynthResult, MeshShape, generate_demo, resolve_intrinsics
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import apply_T, invert_T, rotation_angle_deg
+from vil_app.geometry.se3 import apply_T, invert_T
 from vil_app.objects import human_hand as hh
 
 from .conftest import TASK_NAMES, small_config
@@ -52,7 +52,7 @@ def test_ground_truth_consistent(synth_demos: dict[str, SynthResult], task: str)
         np.testing.assert_allclose(T_obj_palm, gt.T_obj_palm, atol=1e-9)
     assert np.linalg.norm(gt.T_world_source[gt.t_release, :3, 3] - gt.T_world_source[0, :3, 3]) > 0.1
     # at the grasp the fingers touch the object surface without deep penetration
-    shape = _Shape(gt.source.mesh)
+    shape = MeshShape(gt.source.mesh)
     T_obj_wrist = invert_T(gt.T_world_source[gt.t_grasp]) @ gt.T_world_wrist[gt.t_grasp]
     pts, radii = hh.capsule_samples(T_obj_wrist, gt.joints[gt.t_grasp], per_segment=8)
     gap = shape.sdf(pts) - radii[:, None]

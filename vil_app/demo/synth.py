@@ -14,9 +14,9 @@ inv(T_obj_palm)``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -106,7 +106,7 @@ class SynthConfig:
 # Geometry helpers
 
 
-class _Shape:
+class MeshShape:
     """Signed distance and ray casts against one mesh in its own frame (Open3D)."""
 
     def __init__(self, mesh: trimesh.Trimesh) -> None:
@@ -180,7 +180,7 @@ def _side_grasp(axis_point: np.ndarray, radius: float, u: np.ndarray, bar_offset
 
 
 def grasp_in_object(
-    task: SynthTask, obj: ObjectInstance, shape: _Shape, rng: np.random.Generator
+    task: SynthTask, obj: ObjectInstance, shape: MeshShape, rng: np.random.Generator
 ) -> tuple[np.ndarray, str, float]:
     """A task-specific palm pose in the object's frame, the grasp type (``power``/``pinch``) and
     the azimuth (object frame, rad) of the hand side, used to orient the object on the table."""
@@ -203,6 +203,8 @@ def grasp_in_object(
         start = hc + u * 0.03
         t_out = shape.cast(start, -u)
         t_in = shape.cast(start - u * (t_out + 0.001), -u) + t_out + 0.001
+        if not (np.isfinite(t_in) and t_in - t_out < 0.04):
+            raise VilError(f"{obj.name}: could not find the handle bar at handle_centre; is the handle along +x?")
         bar_r = 0.5 * (t_in - t_out)
         bar_c = start - u * 0.5 * (t_in + t_out)
         return _side_grasp(bar_c, bar_r, u, -0.012), "power", 0.0
@@ -228,7 +230,7 @@ def close_fingers(
     T_obj_wrist: np.ndarray,
     q_open: np.ndarray,
     q_closed: np.ndarray,
-    shape: _Shape,
+    shape: MeshShape,
     side: hh.HandSide = "right",
     steps: int = 24,
     refine: int = 8,
@@ -280,7 +282,7 @@ def close_fingers(
 
 
 def open_until_clear(
-    T_obj_wrist: np.ndarray, q_pre: np.ndarray, shape: _Shape, side: hh.HandSide = "right", clearance: float = 0.003
+    T_obj_wrist: np.ndarray, q_pre: np.ndarray, shape: MeshShape, side: hh.HandSide = "right", clearance: float = 0.003
 ) -> np.ndarray:
     """Open each finger of the pre-shape towards the flat hand until it is ``clearance`` away from
     the object at the grasp pose (so the approach does not pass through the object)."""
@@ -305,7 +307,7 @@ def _palm_points(T_obj_palm: np.ndarray) -> np.ndarray:
     return v @ T_obj_wrist[:3, :3].T + T_obj_wrist[:3, 3]
 
 
-def clear_palm(T_obj_palm: np.ndarray, shape: _Shape, T_world_obj: np.ndarray, clearance: float = 0.0015,
+def clear_palm(T_obj_palm: np.ndarray, shape: MeshShape, T_world_obj: np.ndarray, clearance: float = 0.0015,
                table_clearance: float = 0.006) -> np.ndarray:
     """Slide a side grasp up along the palm's x axis (<= 4 cm) until the flat hand's palm clears
     the object by ``clearance`` and the hand stays ``table_clearance`` above the table; if no
@@ -327,7 +329,7 @@ def clear_palm(T_obj_palm: np.ndarray, shape: _Shape, T_world_obj: np.ndarray, c
     return Tc
 
 
-def finger_penetration(T_obj_wrist: np.ndarray, q: np.ndarray, shape: _Shape, side: hh.HandSide = "right") -> float:
+def finger_penetration(T_obj_wrist: np.ndarray, q: np.ndarray, shape: MeshShape, side: hh.HandSide = "right") -> float:
     """Deepest penetration (m, >= 0) of the finger capsules into the object."""
     pts, radii = hh.capsule_samples(T_obj_wrist, q, side, per_segment=8)
     d = shape.sdf(pts) - radii[:, None]
@@ -437,7 +439,7 @@ def plan_demo(cfg: SynthConfig) -> DemoPlan:
     task = TASKS.get(cfg.task)
     rng = np.random.default_rng([cfg.seed, 7231])
     src, tgt, i_s, i_t = _sample_objects(task, cfg.split, rng)
-    s_src, s_tgt = _Shape(src.mesh), _Shape(tgt.mesh)
+    s_src, s_tgt = MeshShape(src.mesh), MeshShape(tgt.mesh)
 
     T_obj_palm, grasp_type, phi_hand = grasp_in_object(task, src, s_src, rng)
 
@@ -507,10 +509,9 @@ def plan_demo(cfg: SynthConfig) -> DemoPlan:
     frames_pose: list[np.ndarray] = []
     frames_q: list[np.ndarray] = []
     attached: list[bool] = []
-    durations = {}
 
     def dur(base: float) -> int:
-        return max(2, int(round(base * rng.uniform(0.88, 1.12) / cfg.speed * cfg.fps)))
+        return max(2, round(base * rng.uniform(0.88, 1.12) / cfg.speed * cfg.fps))
 
     # task key poses of the *object*
     if task.kind == "place":
@@ -522,10 +523,8 @@ def plan_demo(cfg: SynthConfig) -> DemoPlan:
         yaw_place = yaw_src + rng.uniform(-0.3, 0.3)
         T_obj_place = make_T(_rot_z(yaw_place), p_place + UP * 0.001)
         T_obj_above = T_obj_place.copy()
-        src_h = float(np.asarray(src.mesh.vertices)[:, 2].max())
         T_obj_above[:3, 3] = p_place + UP * max(0.06, tgt_top - p_place[2] + 0.04)
         task_keys = [T_obj_above, T_obj_place]
-        _ = src_h
     else:
         # pour: tilt about the palm's finger axis so the opening goes down beyond the palm side
         tilt = np.radians(rng.uniform(110.0, 130.0))
@@ -560,7 +559,7 @@ def plan_demo(cfg: SynthConfig) -> DemoPlan:
         T_obj_prepour[:3, 3] = T_obj_pour[:3, 3] + UP * 0.03 - lip_dir * 0.05
         task_keys = [T_obj_prepour, T_obj_pour]
 
-    palm_of = lambda T_obj: T_obj @ T_obj_palm  # noqa: E731
+    palm_of = lambda T_obj: T_obj @ T_obj_palm
 
     def segment(T_a: np.ndarray, T_b: np.ndarray, q_a: np.ndarray, q_b: np.ndarray, n: int, att: bool,
                 arc: float = 0.0) -> None:
@@ -585,7 +584,8 @@ def plan_demo(cfg: SynthConfig) -> DemoPlan:
     segment(T_rest, T_pre, q_rest, q_pre, dur(1.0), False, arc=rng.uniform(0.02, 0.06))
     segment(T_pre, T_world_palm_grasp, q_pre, q_pre, dur(0.5), False)
     segment(T_world_palm_grasp, T_world_palm_grasp, q_pre, q_grasp, dur(0.3), False)
-    t_grasp = len(frames_pose)
+    t_grasp = len(frames_pose) - 1  # fingers closed on the object; it moves with the palm from here
+    attached[t_grasp] = True
     segment(T_world_palm_grasp, palm_of(T_lift_obj), q_grasp, q_grasp, dur(0.5), True)
     segment(palm_of(T_lift_obj), palm_of(task_keys[0]), q_grasp, q_grasp, dur(1.0), True, arc=rng.uniform(0.01, 0.04))
     if task.kind == "place":

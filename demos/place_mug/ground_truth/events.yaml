@@ -1,6 +1,6 @@
 side: right
 grasp_type: pinch
-t_grasp: 30
+t_grasp: 29
 t_release: 59
 T_obj_palm:
 - [0.4557996019444963, -0.8900824247603357, -0.0, 0.0008870447339948146]

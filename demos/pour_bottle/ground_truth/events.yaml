@@ -1,6 +1,6 @@
 side: right
 grasp_type: power
-t_grasp: 30
+t_grasp: 29
 t_release: 63
 T_obj_palm:
 - [0.0, 0.10491005597693452, 0.9944817143391408, -0.04511832693093286]

@@ -1,6 +1,6 @@
 side: right
 grasp_type: power
-t_grasp: 30
+t_grasp: 29
 t_release: 62
 T_obj_palm:
 - [0.0, 0.0, -1.0, 0.08610380792433148]
