@@ -49,6 +49,35 @@ class CameraMount:
     intrinsics: Intrinsics
 
 
+def urdf_link_meshes(path: Path) -> dict[str, trimesh.Trimesh]:
+    """Collision primitives (box, cylinder, sphere) of each URDF link as one mesh in the link frame."""
+    tree = ET.parse(path)
+    out: dict[str, trimesh.Trimesh] = {}
+    for link in tree.getroot().iter("link"):
+        parts = []
+        for col in link.iter("collision"):
+            o = col.find("origin")
+            xyz = np.array([float(v) for v in o.get("xyz", "0 0 0").split()]) if o is not None else np.zeros(3)
+            rpy = np.array([float(v) for v in o.get("rpy", "0 0 0").split()]) if o is not None else np.zeros(3)
+            g = col.find("geometry")
+            if g is None:
+                continue
+            box, cyl, sph = g.find("box"), g.find("cylinder"), g.find("sphere")
+            if box is not None:
+                mesh = trimesh.creation.box([float(v) for v in box.get("size", "").split()])
+            elif cyl is not None:
+                mesh = trimesh.creation.cylinder(radius=float(cyl.get("radius", 0)), height=float(cyl.get("length", 0)), sections=16)
+            elif sph is not None:
+                mesh = trimesh.creation.icosphere(subdivisions=1, radius=float(sph.get("radius", 0)))
+            else:
+                continue
+            mesh.apply_transform(make_T(Rotation.from_euler("xyz", rpy).as_matrix(), xyz))
+            parts.append(mesh)
+        if parts:
+            out[link.get("name", "")] = trimesh.util.concatenate(parts)
+    return out
+
+
 @ROBOTS.register("armar-de-sim")
 class ArmarDESim:
     """The simulated ARMAR-DE-like humanoid (an approximation; see robots/armar_de/README.md)."""
@@ -140,30 +169,7 @@ class ArmarDESim:
     @cached_property
     def link_meshes(self) -> dict[str, trimesh.Trimesh]:
         """Collision shapes of each link as one mesh in the link frame."""
-        tree = ET.parse(self.urdf_path)
-        out: dict[str, trimesh.Trimesh] = {}
-        for link in tree.getroot().iter("link"):
-            parts = []
-            for col in link.iter("collision"):
-                o = col.find("origin")
-                xyz = np.array([float(v) for v in o.get("xyz", "0 0 0").split()]) if o is not None else np.zeros(3)
-                rpy = np.array([float(v) for v in o.get("rpy", "0 0 0").split()]) if o is not None else np.zeros(3)
-                g = col.find("geometry")
-                assert g is not None
-                box, cyl, sph = g.find("box"), g.find("cylinder"), g.find("sphere")
-                if box is not None:
-                    mesh = trimesh.creation.box([float(v) for v in box.get("size", "").split()])
-                elif cyl is not None:
-                    mesh = trimesh.creation.cylinder(radius=float(cyl.get("radius", 0)), height=float(cyl.get("length", 0)), sections=16)
-                elif sph is not None:
-                    mesh = trimesh.creation.icosphere(subdivisions=1, radius=float(sph.get("radius", 0)))
-                else:
-                    continue
-                mesh.apply_transform(make_T(Rotation.from_euler("xyz", rpy).as_matrix(), xyz))
-                parts.append(mesh)
-            if parts:
-                out[link.get("name", "")] = trimesh.util.concatenate(parts)
-        return out
+        return urdf_link_meshes(self.urdf_path)
 
     def world_meshes(self, q: dict[str, float], T_world_base: np.ndarray | None = None) -> dict[str, trimesh.Trimesh]:
         """Each link's collision mesh posed in the world for configuration ``q``."""

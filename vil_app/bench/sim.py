@@ -1,0 +1,150 @@
+"""``vil-app bench sim``: grasp-trial speed, grasp-label sanity on the canonical mug, IK
+reachability over table-top grasp poses and the FK/IK round trip."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vil_app.bench import BenchSuite
+
+
+def _cylinder():  # type: ignore[no-untyped-def]
+    import trimesh
+
+    from vil_app.objects.base import ObjectInstance
+
+    mesh = trimesh.creation.cylinder(radius=0.03, height=0.15, sections=32)
+    mesh.apply_translation([0, 0, 0.075])
+    return ObjectInstance("cylinder", "cylinder_r30", mesh, {})
+
+
+def _jitter(T: np.ndarray, rng: np.random.Generator, n: int, trans: float = 0.004, rot_deg: float = 4.0) -> np.ndarray:
+    from vil_app.geometry.se3 import make_T, rotvec_to_matrix
+
+    out = []
+    for _ in range(n):
+        dR = rotvec_to_matrix(rng.normal(size=3) * np.radians(rot_deg) / np.sqrt(3))
+        out.append(T @ make_T(dR, rng.normal(size=3) * trans / np.sqrt(3)))
+    return np.stack(out)
+
+
+def table_grasp_grid(quick: bool) -> list[np.ndarray]:
+    """Right-hand grasp poses over the table in front of the robot (base frame): top-down with
+    four yaws and side grasps approaching forwards at three yaws; table top at 0.75 m."""
+    from vil_app.geometry.se3 import make_T, rotvec_to_matrix
+
+    xs = np.linspace(0.45, 0.7, 2 if quick else 4)
+    ys = np.linspace(-0.35, 0.05, 2 if quick else 4)
+    zs = [0.8, 0.9] if not quick else [0.85]
+    top = np.column_stack([[1, 0, 0], [0, -1, 0], [0, 0, -1.0]])
+    side = np.column_stack([[0, 0, -1.0], [0, 1.0, 0], [1.0, 0, 0]])
+    orients = [rotvec_to_matrix([0, 0, a]) @ top for a in np.radians([0, 45, 90, -45])]
+    orients += [rotvec_to_matrix([0, 0, a]) @ side for a in np.radians([0, 30, -30])]
+    if quick:
+        orients = orients[::3]
+    return [make_T(R, [x, y, z]) for x in xs for y in ys for z in zs for R in orients]
+
+
+def run(out_dir: Path, quick: bool = False, seed: int = 0, trials: int = 20) -> dict[str, Any]:
+    from rich.console import Console
+    from rich.table import Table
+
+    from vil_app.geometry.se3 import make_T, rotation_angle_deg
+    from vil_app.motion.ik import ArmKinematics
+    from vil_app.sim.grasp_trial import GraspTrialWorld, run_grasp_trials
+
+    rng = np.random.default_rng(seed)
+    results: dict[str, Any] = {"quick": quick, "seed": seed}
+    rows: list[tuple[str, str, str]] = []
+
+    # -- trial speed ---------------------------------------------------------------------------
+    if quick:
+        obj = _cylinder()
+        T_good = make_T(np.column_stack([[0, 0, -1.0], [0, 1.0, 0], [1.0, 0, 0]]), [0, 0, 0.07]) @ np.linalg.inv(make_T(t=[0, 0.02, 0.04]))
+        n = 2
+    else:
+        from vil_app.objects import get_category
+        from vil_app.sim.reference_grasps import mug_handle_grasp
+
+        obj = get_category("mug").canonical()
+        T_good = mug_handle_grasp(obj)
+        n = trials
+    world = GraspTrialWorld(obj)
+    poses = _jitter(T_good, rng, n)
+    walls = []
+    t0 = time.perf_counter()
+    for i, T in enumerate(poses):
+        walls.append(world.run(T, seed=i).wall_time)
+    seq_wall = time.perf_counter() - t0
+    results["trial_wall_s_mean"] = float(np.mean(walls))
+    results["trial_wall_s_max"] = float(np.max(walls))
+    results["trial_object"] = obj.name
+    rows.append(("grasp trial wall time, 1 core (mean / max)", f"{np.mean(walls):.2f} / {np.max(walls):.2f} s", "< 1.5 s"))
+    t0 = time.perf_counter()
+    batch = run_grasp_trials(obj, poses, seed=seed, workers=2)
+    par_wall = time.perf_counter() - t0
+    results["trials_per_s_1_worker"] = n / seq_wall
+    results["trials_per_s_2_workers"] = n / par_wall
+    results["batch_success_rate"] = float(np.mean([r.success for r in batch]))
+    rows.append((f"trials/s: 1 process / 2 workers ({n} trials, incl. pool start)", f"{n / seq_wall:.2f} / {n / par_wall:.2f}", "report"))
+
+    # -- grasp labels on the canonical mug --------------------------------------------------------
+    if not quick:
+        from vil_app.sim.reference_grasps import mug_rim_grasp, offset_grasp, rotated_about_approach
+
+        labels = {}
+        for base_name, T in [("handle", mug_handle_grasp(obj)), ("rim", mug_rim_grasp(obj))]:
+            cases = {
+                base_name: (T, True),
+                f"{base_name} +5cm x": (offset_grasp(T, [0.05, 0, 0]), False),
+                f"{base_name} -5cm x": (offset_grasp(T, [-0.05, 0, 0]), False),
+                f"{base_name} +5cm y": (offset_grasp(T, [0, 0.05, 0]), False),
+                f"{base_name} -5cm y": (offset_grasp(T, [0, -0.05, 0]), False),
+                f"{base_name} 5cm back": (offset_grasp(T, [0, 0, -0.05]), False),
+                f"{base_name} rot 90": (rotated_about_approach(T, 90), False),
+            }
+            for name, (Tc, expect) in cases.items():
+                r = world.run(Tc, seed=seed)
+                labels[name] = {"expected": expect, "success": r.success, "reason": r.reason}
+                rows.append((f"label: {name}", f"{'success' if r.success else 'fail'} ({r.reason})", "success" if expect else "fail"))
+        results["labels"] = labels
+        results["labels_correct"] = int(sum(v["expected"] == v["success"] for v in labels.values()))
+        results["labels_total"] = len(labels)
+
+    # -- IK -----------------------------------------------------------------------------------
+    arm = ArmKinematics("right")
+    grid = table_grasp_grid(quick)
+    t0 = time.perf_counter()
+    ok = [arm.ik(T, rng=np.random.default_rng([seed, i])).success for i, T in enumerate(grid)]
+    ik_time = (time.perf_counter() - t0) / len(grid)
+    results["ik_reachability"] = float(np.mean(ok))
+    results["ik_grid_size"] = len(grid)
+    results["ik_time_s"] = ik_time
+    rows.append((f"IK reachability, table-top grid ({len(grid)} poses)", f"{100 * np.mean(ok):.1f} %", ">= 95 %"))
+    pe, re = [], []
+    for i in range(5 if quick else 50):
+        q = arm.random_q(rng)
+        T = arm.fk(q)
+        res = arm.ik(T, rng=np.random.default_rng([seed, 1000 + i]))
+        T2 = arm.fk(res.q)
+        pe.append(float(np.linalg.norm(T2[:3, 3] - T[:3, 3])))
+        re.append(float(rotation_angle_deg(T2[:3, :3], T[:3, :3])))
+    results["roundtrip_max_pos_mm"] = 1000 * max(pe)
+    results["roundtrip_max_rot_deg"] = max(re)
+    rows.append((f"FK/IK round trip, max over {len(pe)}", f"{1000 * max(pe):.2f} mm / {max(re):.3f} deg", "1 mm / 0.5 deg"))
+    rows.append(("IK time per pose (with restarts)", f"{1000 * ik_time:.0f} ms", "report"))
+
+    table = Table(title="bench sim (2-core CPU)")
+    for c in ("measure", "value", "target"):
+        table.add_column(c)
+    for r in rows:
+        table.add_row(*r)
+    Console().print(table)
+    return results
+
+
+SUITE = BenchSuite("sim", "grasp trial speed, mug grasp labels, IK reachability and round trip", run)

@@ -1,0 +1,96 @@
+"""Rerun logging of simulation episodes on the ``sim_time`` timeline.
+
+- Grasp trials (``log_grasp_trial``): ``<root>/object`` (mesh, pose per sample), ``<root>/hand/
+  <link>`` (collision meshes, pose per sample), ``<root>/hand_state/<joint>`` (finger joint
+  scalars), ``<root>/phase`` and ``<root>/result`` (text).
+- Robot scenes (``log_robot_state``): ``<root>/robot/<link>`` transforms (meshes static once),
+  ``<root>/objects/<name>``, and the head camera (``<camera_root>`` pinhole + rgb/depth/seg).
+The caller passes the recording stream; these helpers never drive the simulation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from vil_app.paths import robots_dir
+from vil_app.robots.armar_de import urdf_link_meshes
+from vil_app.viz.core import TIMELINE_SIM, log_mesh, log_pose
+
+
+def _set_time(rec: rr.RecordingStream, t: float) -> None:
+    rec.set_time(TIMELINE_SIM, duration=float(t))
+
+
+def log_grasp_trial(
+    rec: rr.RecordingStream,
+    root: str,
+    result: object,
+    obj_mesh: object,
+    side: str = "right",
+) -> None:
+    """Log a recorded grasp trial (``run(..., record=True)``) under ``root`` (e.g. ``sim/trial_0``)."""
+    trace = getattr(result, "trace", None)
+    if trace is None:
+        raise ValueError("the trial was not recorded; run it with record=True")
+    log_mesh(rec, f"{root}/object", obj_mesh, color=(200, 180, 120), static=True)  # type: ignore[arg-type]
+    meshes = urdf_link_meshes(Path(robots_dir()) / "armar_de_hand" / f"armar_de_hand_{side}.urdf")
+    for name in trace.link_poses:
+        if name in meshes:
+            log_mesh(rec, f"{root}/hand/{name}", meshes[name], color=(90, 110, 160), static=True)
+    last_phase = None
+    for k, t in enumerate(trace.times):
+        _set_time(rec, t)
+        log_pose(rec, f"{root}/object", trace.T_world_obj[k])
+        for name, poses in trace.link_poses.items():
+            if name in meshes:
+                log_pose(rec, f"{root}/hand/{name}", poses[k])
+        for j, v in enumerate(trace.finger_q[k]):
+            rec.log(f"{root}/hand_state/q{j:02d}", rr.Scalars([float(v)]))
+        if trace.phase[k] != last_phase:
+            rec.log(f"{root}/phase", rr.TextLog(trace.phase[k]))
+            last_phase = trace.phase[k]
+    rec.log(
+        f"{root}/result",
+        rr.TextLog(f"{getattr(result, 'reason', '?')} drift {getattr(result, 'drift_translation', float('nan')):.4f} m; contacts "
+                   f"{', '.join(getattr(result, 'contact_links', ()))}"),
+    )
+
+
+def log_robot_state(
+    rec: rr.RecordingStream,
+    sim: object,
+    root: str = "execute/world",
+    camera_root: str | None = "execute/head_camera",
+    meshes_logged: set[str] | None = None,
+) -> set[str]:
+    """Log the robot's links, the objects and (optionally) a head camera frame at the sim's
+    current time. Returns the set of entities whose static meshes are logged (pass it back in to
+    avoid re-logging them)."""
+    from vil_app.sim.scene import T_from_pose
+    from vil_app.viz.rgbd import log_rgbd
+
+    done = set() if meshes_logged is None else meshes_logged
+    _set_time(rec, float(getattr(sim, "time")))
+    robot = getattr(sim, "robot")
+    for link in getattr(sim, "links"):
+        mesh = robot.link_meshes.get(link.name)
+        if mesh is None:
+            continue
+        ent = f"{root}/robot/{link.name}"
+        if ent not in done:
+            log_mesh(rec, ent, mesh, color=(110, 110, 125), static=True)
+            done.add(ent)
+        log_pose(rec, ent, T_from_pose(link.entity_pose))
+    for name, (obj, entity) in getattr(sim, "objects").items():
+        ent = f"{root}/objects/{name}"
+        if ent not in done:
+            log_mesh(rec, ent, obj.mesh, color=(200, 180, 120), static=True)
+            done.add(ent)
+        log_pose(rec, ent, T_from_pose(entity.pose))
+    if camera_root is not None:
+        frame = sim.render_head_camera()  # type: ignore[attr-defined]
+        log_rgbd(rec, camera_root, frame, robot.camera.intrinsics, sim.T_world_camera())  # type: ignore[attr-defined]
+    return done
