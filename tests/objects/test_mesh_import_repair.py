@@ -62,7 +62,8 @@ def test_mug_with_a_hole_is_closed_and_keeps_its_handle(tmp_path: Path) -> None:
     inst, rep = load_object_mesh(path, category="mug", resolution=RES)
     _clean_single_body(inst.mesh)
     assert not rep.watertight_in and rep.boundary_loops_in >= 1 and rep.holes_closed == rep.boundary_loops_in
-    assert inst.mesh.volume == pytest.approx(mug.mesh.volume, rel=0.15)
+    assert inst.mesh.volume == pytest.approx(mug.mesh.volume, rel=0.05)
+    assert inst.mesh.euler_number == mug.mesh.euler_number == 0, "the hole is closed, the handle kept"
     assert rep.faces_out <= 5000
     # canonical frame: handle at +x, origin at the base centre, so the generator's keypoints hold
     assert abs(rep.yaw_deg) < 5.0
@@ -185,3 +186,18 @@ def test_mesh_inspect_and_sample_commands(tmp_path: Path) -> None:
     assert trimesh.load(out / "mug_repaired.ply").is_watertight
     r = runner.invoke(app, ["mesh", "inspect", str(tmp_path / "nope.obj"), "--out", str(out)])
     assert r.exit_code != 0 and isinstance(r.exception, VilError)
+
+
+@pytest.mark.parametrize("cat", ["mug", "bowl", "bottle", "container"])
+def test_imported_part_labels_agree_with_the_generator(tmp_path: Path, cat: str) -> None:
+    """Without generator parameters the parts come from geometry; they mostly agree."""
+    src = get_category(cat).sample("test", 5)
+    path = tmp_path / f"{cat}.ply"
+    src.mesh.export(path)
+    inst, rep = load_object_mesh(path, category=cat, scale=1.0)
+    assert not rep.remeshed and inst.params == {} and inst.part_names == src.part_names
+    pts = src.mesh.sample(2000, seed=4)
+    if cat == "container":  # the importer turns the long side to x: same frame here
+        assert abs(rep.yaw_deg) < 1.0 or abs(abs(rep.yaw_deg) - 180.0) < 1.0
+    agree = np.mean(inst.part_labels(pts) == src.part_labels(pts))
+    assert agree > 0.8, agree

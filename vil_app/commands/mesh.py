@@ -19,14 +19,15 @@ PART_COLOURS: dict[str, tuple[int, int, int]] = {
 
 
 def write_inspection(imp: MeshImport, out_dir: Path) -> dict[str, Path]:
-    """Write ``mesh_inspect.rrd`` (raw and repaired mesh, canonical frame, keypoints, parts) and
-    the repaired mesh as PLY into ``out_dir``; return their paths."""
+    """Write ``mesh_inspect.rrd`` (the input beside the repaired mesh, the canonical frame axes,
+    keypoints, surface points coloured by part) and the repaired mesh as PLY into ``out_dir``;
+    return their paths."""
     import numpy as np
     import rerun as rr
 
     from vil_app.io import atomic_write_bytes
     from vil_app.viz.blueprint import send_blueprint
-    from vil_app.viz.core import close_recording, log_mesh, open_recording
+    from vil_app.viz.core import close_recording, log_mesh, log_pose, open_recording
     from vil_app.viz.rgbd import log_frames
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -38,6 +39,10 @@ def write_inspection(imp: MeshImport, out_dir: Path) -> dict[str, Path]:
     rec = open_recording("vil-app mesh inspect", rrd)
     try:
         send_blueprint(rec, "mesh")
+        # the input beside the result (shifted along -x by 1.3 object widths), same orientation
+        shift = np.eye(4)
+        shift[0, 3] = -1.3 * float(max(inst.mesh.extents[0], imp.raw.extents[0]))
+        log_pose(rec, "mesh/raw", shift, static=True)
         log_mesh(rec, "mesh/raw", imp.raw, color=(230, 120, 60))
         log_mesh(rec, "mesh/repaired", inst.mesh, color=(120, 170, 230))
         log_frames(rec, "mesh/canonical_frame", np.eye(4)[None], length=0.05, radius=0.0015, static=True)

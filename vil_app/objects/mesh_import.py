@@ -12,7 +12,9 @@ kept (only decimated when too heavy). Anything else is remeshed volumetrically:
 3. an open body (boundary edges) is either a closed shape with holes or a one-sided sheet (a
    cup modelled as a single surface): the space farther than ``hole_voxels`` from it is flooded
    from outside; if that flood reaches into its parity "inside", its openings are wide and it
-   gets a wall of 2 x ``shell_voxels`` voxels instead of being filled; else its holes are filled;
+   gets a wall of 2 x ``shell_voxels`` voxels instead of being filled; else each hole's rim is
+   closed with a fan of triangles to its centroid before the parity test (rays through an open
+   hole would otherwise claim points on both sides of it);
 4. the exact unsigned distance to the input (Open3D BVH), signed by that occupancy, gives a
    signed distance field whose zero level set (marching cubes, scikit-image) lies on the input
    surface to sub-voxel accuracy and is closed by construction (the grid border is outside);
@@ -164,6 +166,28 @@ def boundary_loops(mesh: trimesh.Trimesh) -> int:
     return len(np.unique(comp[np.unique(boundary)]))
 
 
+def cap_boundary_loops(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``mesh`` plus, for every connected set of boundary edges (a hole's rim), a fan of
+    triangles from each of its edges to its centroid: a rough patch that closes the hole."""
+    edges = np.sort(mesh.edges, axis=1)
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    boundary = uniq[counts == 1]
+    if len(boundary) == 0:
+        return mesh
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(mesh.vertices)
+    g = sp.coo_matrix((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), shape=(n, n))
+    _, comp = connected_components(g, directed=False)
+    edge_comp = comp[boundary[:, 0]]
+    loops, inverse = np.unique(edge_comp, return_inverse=True)
+    centroids = np.stack([mesh.vertices[np.unique(boundary[inverse == k])].mean(0) for k in range(len(loops))])
+    verts = np.concatenate([mesh.vertices, centroids])
+    fans = np.stack([boundary[:, 0], boundary[:, 1], n + inverse], axis=1)
+    return trimesh.Trimesh(verts, np.concatenate([mesh.faces, fans]), process=False)
+
+
 def up_rotation(up_axis: str) -> np.ndarray:
     """3x3 rotation taking the file's ``up_axis`` to +z (right-handed)."""
     if up_axis not in UP_AXES:
@@ -281,7 +305,10 @@ def repair_mesh(mesh: trimesh.Trimesh, *, resolution: int = 64, shell_voxels: fl
         border = np.unique(np.concatenate([f.ravel() for f in faces]))
         reached = np.isin(lab, border[border > 0])
         if occ.sum() > 0 and (occ & reached).sum() <= 0.25 * occ.sum():
-            inside[box] |= occ
+            # Small holes: close every loop of boundary edges with a fan to its centroid first,
+            # else rays through a hole make parity claim points on both sides of it.
+            capped = cap_boundary_loops(body)
+            inside[box] |= _o3d_scene(capped).compute_occupancy(sub, nsamples=occupancy_rays).numpy().astype(bool)
         else:
             shelled += 1
             shell[box] = np.minimum(shell[box], d_body - shell_voxels * pitch)

@@ -150,8 +150,9 @@ class MugCategory(ProceduralCategory):
         return _label(points, handle, p["height"])
 
     def label_regions_geometric(self, instance: ObjectInstance, points: np.ndarray) -> np.ndarray:
-        # Body radius per height band from the mesh; the handle sticks out beyond it.
-        v = np.asarray(instance.mesh.vertices)
+        # Body radius per height band: the median radius of area-uniform surface samples (the
+        # walls hold far more area than the handle); the handle sticks out beyond it.
+        v = np.asarray(instance.mesh.sample(4000, seed=0))
         height = float(instance.mesh.bounds[1, 2])
         rho_v = np.linalg.norm(v[:, :2], axis=1)
         edges = np.linspace(0.0, height, 11)
