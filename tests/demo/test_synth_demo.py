@@ -7,12 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 
 from vil_app.demo.format import load_demo, validate_demo
 from vil_app.demo.ground_truth import load_ground_truth
 from vil_app.demo.synth import SynthResult, MeshShape, generate_demo, resolve_intrinsics
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import apply_T, invert_T
+from vil_app.geometry.se3 import apply_T, invert_T, make_T
 from vil_app.objects import human_hand as hh
 
 from .conftest import TASK_NAMES, small_config
@@ -119,3 +120,28 @@ def test_bad_options() -> None:
     with pytest.raises(VilError, match="10:9"):
         resolve_intrinsics("100x100")
     assert resolve_intrinsics("640x576").width == 640
+
+
+def test_real_difficulty_occlusion_and_noise(synth_demos: dict[str, SynthResult]) -> None:
+    from vil_app.rendering.raycast import Renderer, SceneObject
+
+    res = synth_demos["pour_mug"]
+    gt, demo = res.ground_truth, load_demo(res.path)
+    seg = np.load(res.path / "ground_truth" / "seg.npz")["seg"]
+    r = Renderer()
+    occluded = []
+    for t in range(gt.t_grasp - 2, gt.t_release, 2):
+        alone = r.render([SceneObject("s", gt.source.mesh, gt.T_world_source[t], instance_id=2)],
+                         demo.intrinsics, demo.T_world_cam, with_normals=False)
+        full = int((alone.seg == 2).sum())
+        occluded.append(1.0 - (seg[t] == 2).sum() / max(full, 1))
+    assert max(occluded) > 0.15, occluded  # the hand hides a good part of the mug while grasping
+    # depth is noisy: compare frame 0 with a noise-free render of the same scene's table
+    box = trimesh.creation.box(extents=[1.2, 1.6, 0.04])  # the generator's table
+    table = r.render([SceneObject("t", box, make_T(t=np.array([0.15, 0.0, -0.02])))],
+                     demo.intrinsics, demo.T_world_cam, with_normals=False)
+    d0 = demo.depth(0)
+    m = (seg[0] == 1) & (d0 > 0) & (table.depth > 0)
+    diff = d0[m] - table.depth[m]
+    assert 0.0007 < np.std(diff) < 0.01 and abs(np.median(diff)) < 0.002
+    assert (d0 == 0).mean() > 0.001  # some invalid pixels (edges, grazing, dropout)
