@@ -11,7 +11,7 @@ import trimesh
 
 from vil_app.demo.format import load_demo, validate_demo
 from vil_app.demo.ground_truth import load_ground_truth
-from vil_app.demo.synth import SynthResult, MeshShape, generate_demo, resolve_intrinsics
+from vil_app.demo.synth import MeshShape, SynthResult, generate_demo, resolve_intrinsics
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import apply_T, invert_T, make_T
 from vil_app.objects import human_hand as hh
