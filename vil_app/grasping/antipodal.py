@@ -14,9 +14,10 @@ Eppner et al. 2019 ("A billion ways to grasp") style, with the hand read from ``
    by a random depth ~ U(0, 1) of the way (1 = a power grasp against the palm);
 5. discard a grasp if the open hand's collision boxes hit the object at the grasp pose or along
    the straight approach from the pre-grasp pose, or if the closing region holds no object;
-6. from all survivors pick a spread-out subset (farthest-point sampling over grasp centre and
-   approach direction, started at the best-scored one), so small parts (a mug handle, a bottle
-   cap) are represented and not drowned by the large body.
+6. from all survivors pick a spread-out subset: width bins (a factor 1.5 apart) share the
+   candidates equally, and inside a bin farthest-point sampling over grasp centre and approach
+   direction picks them, so small parts (a mug handle, a bottle neck) are represented and not
+   drowned by the large body (``select_diverse``).
 
 Scores are the antipodal quality ``(cos a1 + cos a2) / 2`` of the two contact angles.
 """
@@ -53,6 +54,7 @@ class AntipodalConfig:
     min_depth: float = 0.008  # grasp centre this far in front of the palm at the deepest (m)
     max_approach_z: float = 1.0  # largest object-frame z of the approach axis (< 1 drops grasps from below)
     orientation_weight: float = 0.05  # metres per unit of approach-direction change in the FPS
+    width_bin_ratio: float = 1.5  # width bins (a factor apart) that share the candidates equally
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,6 +156,47 @@ def _farthest_point_order(features: np.ndarray, first: int, n: int) -> np.ndarra
     return np.array(chosen, dtype=np.int64)
 
 
+def _water_fill(counts: np.ndarray, n: int) -> np.ndarray:
+    """Share ``n`` slots equally among bins, no bin getting more than it holds."""
+    quota = np.zeros_like(counts)
+    left = min(int(n), int(counts.sum()))
+    while left > 0:
+        open_bins = np.nonzero(quota < counts)[0]
+        share = max(left // open_bins.size, 1)
+        for b in open_bins:
+            give = min(share, int(counts[b] - quota[b]), left)
+            quota[b] += give
+            left -= give
+            if left == 0:
+                break
+    return quota
+
+
+def select_diverse(
+    features: np.ndarray, widths: np.ndarray, scores: np.ndarray, n: int, width_bin_ratio: float
+) -> np.ndarray:
+    """Indices of at most ``n`` grasps: the pool is split into geometric width bins (edges a
+    factor ``width_bin_ratio`` apart) which share the slots equally (a thin handle, a neck and
+    a wide body each get their share however small their surface area), and inside a bin the
+    grasps are picked by farthest-point sampling over ``features`` from the best-scored one."""
+    lw = np.log(widths) / np.log(width_bin_ratio)
+    bins = np.floor(lw - lw.min()).astype(np.int64)
+    labels = np.unique(bins)
+    counts = np.array([int(np.sum(bins == b)) for b in labels])
+    quota = _water_fill(counts, n)
+    out = []
+    for b, q in zip(labels, quota):
+        if q == 0:
+            continue
+        idx = np.nonzero(bins == b)[0]
+        first = int(np.argmax(scores[idx]))
+        out.append(idx[_farthest_point_order(features[idx], first, int(q))])
+    # Interleave the bins so that any prefix of the list is spread out as well.
+    rank = np.concatenate([np.arange(len(o)) / len(o) for o in out])
+    merged = np.concatenate(out)
+    return merged[np.argsort(rank, kind="stable")]
+
+
 def _contact_pairs(
     query: MeshQuery, mesh: trimesh.Trimesh, hand: HandGeometry, cfg: AntipodalConfig, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -239,7 +282,8 @@ def sample_antipodal_grasps(
     contacts = np.concatenate(contacts_l)
     centres = contacts.mean(axis=1)
     feats = np.concatenate([centres, cfg.orientation_weight * poses[:, :3, 2]], axis=1)
-    order = _farthest_point_order(feats, int(np.argmax(scores)), cfg.n_candidates)
+    widths = np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=1)
+    order = select_diverse(feats, widths, scores, cfg.n_candidates, cfg.width_bin_ratio)
     return GraspCandidates(
         poses=poses[order],
         scores=scores[order],
