@@ -87,6 +87,9 @@ class RobotSim:
         self.kinematics: dict[str, ArmKinematics] = {}
         self.renderer = Renderer()
         self.time = 0.0
+        self.n_steps = 0
+        self.step_callbacks: list = []
+        """Called as ``cb(sim)`` after every physics step (e.g. to log the episode)."""
         self.set_configuration(self.robot.keyframe(cfg.keyframe))
 
     # ---- state ---------------------------------------------------------------------------
@@ -110,7 +113,10 @@ class RobotSim:
     def step(self, n: int = 1) -> None:
         for _ in range(n):
             self.scene.step()
-        self.time += n * self.dt
+            self.time += self.dt
+            self.n_steps += 1
+            for cb in self.step_callbacks:
+                cb(self)
 
     def link_pose(self, link: str) -> np.ndarray:
         for l in self.links:

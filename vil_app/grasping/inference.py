@@ -1,0 +1,139 @@
+"""Inference on a novel object seen from one view (paper: "Inference"): grasps sampled from the
+skill's GMM in the canonical frame are transferred to the observed object with MIMO, scored by
+the grasp evaluator and refined where the score is below xi; the placement target comes from
+the R-NDF-style reference descriptors.
+
+Transfer is done in two steps so that every grasp costs one batched optimisation instead of a
+full multi-start search each: (1) the canonical object's frame is transferred to the observed
+object (multi-start pose transfer with object-centred queries), which gives every GMM grasp an
+initial pose; (2) all grasps are refined together by matching their own hand-query pose
+descriptors (one start each, one batched forward per iteration)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from vil_app.geometry.se3 import invert_T
+from vil_app.mimo.field import Latent, MimoField
+from vil_app.mimo.transfer import TransferResult, optimise_pose, transfer_pose
+
+
+@dataclass(frozen=True)
+class TransferConfig:
+    object_queries: int = 300
+    object_starts: int = 10
+    object_iters: int = 100
+    grasp_iters: int = 40
+    lr: float = 0.01
+    noise: float = 0.0025
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TransferredGrasps:
+    """``T_world_hand`` (N, 4, 4) on the observed object, their descriptor losses, and the
+    canonical object's transferred frame ``T_world_canon``."""
+
+    T_world_hand: np.ndarray
+    losses: np.ndarray
+    T_world_canon: np.ndarray
+    object_transfer: TransferResult
+
+
+def transfer_object_frame(
+    field: MimoField,
+    canonical_cloud: np.ndarray,
+    observed_cloud: np.ndarray,
+    cfg: TransferConfig = TransferConfig(),
+) -> TransferResult:
+    """``T_world_canon``: the canonical object's frame placed on the observed (completed) cloud,
+    by matching the descriptors of points of the canonical cloud."""
+    rng = np.random.default_rng(cfg.seed)
+    X = canonical_cloud[rng.choice(len(canonical_cloud), min(cfg.object_queries, len(canonical_cloud)), replace=False)]
+    return transfer_pose(
+        field, canonical_cloud, np.eye(4), X, observed_cloud,
+        n_starts=cfg.object_starts, iters=cfg.object_iters, seed=cfg.seed, lr=2 * cfg.lr, noise=cfg.noise,
+    )
+
+
+def refine_by_descriptors(
+    field: MimoField,
+    ref_latent: Latent,
+    T_ref: np.ndarray,
+    X: np.ndarray,
+    target_latent: Latent,
+    T_init: np.ndarray,
+    iters: int,
+    lr: float,
+    noise: float,
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each ``T_ref[i]`` (pose on the reference latent) is matched on the target latent starting
+    from ``T_init[i]``; returns the poses and their final L1 descriptor losses."""
+    with torch.no_grad():
+        ref = field.pose_descriptor_t(ref_latent, torch.as_tensor(T_ref, dtype=torch.float32),
+                                      torch.as_tensor(X, dtype=torch.float32))
+    with torch.enable_grad():
+        return optimise_pose(field, target_latent, ref, X, T_init, iters=iters, lr=lr, noise=noise, seed=seed)
+
+
+def transfer_grasps(
+    field: MimoField,
+    canonical_cloud: np.ndarray,
+    T_canon_hand: np.ndarray,
+    hand_queries: np.ndarray,
+    observed_cloud: np.ndarray,
+    cfg: TransferConfig = TransferConfig(),
+) -> TransferredGrasps:
+    """GMM grasps (canonical frame) -> poses on the observed object."""
+    obj = transfer_object_frame(field, canonical_cloud, observed_cloud, cfg)
+    T_init = obj.T[None] @ T_canon_hand
+    lat_c = field.encode(canonical_cloud)
+    lat_o = field.encode(observed_cloud)
+    T, losses = refine_by_descriptors(
+        field, lat_c, T_canon_hand, hand_queries, lat_o, T_init, cfg.grasp_iters, cfg.lr, cfg.noise, cfg.seed
+    )
+    return TransferredGrasps(T, losses, obj.T, obj)
+
+
+@dataclass(frozen=True)
+class PlacementPlan:
+    """``T_move``: the world motion that brings the grasped source from where it stands now to
+    its goal relative to the target; the keypoint frames found on both objects."""
+
+    T_move: np.ndarray
+    T_world_kp_target: np.ndarray
+    T_world_kp_source: np.ndarray
+    losses: tuple[float, float]
+
+
+def plan_placement(
+    source_field: MimoField,
+    target_field: MimoField,
+    placement,  # vil_app.pipeline.skill.PlacementReference (kept untyped: pipeline sits above grasping)
+    source_cloud: np.ndarray,
+    target_cloud: np.ndarray,
+    T_world_canon_source: np.ndarray,
+    T_world_canon_target: np.ndarray,
+    cfg: TransferConfig = TransferConfig(),
+) -> PlacementPlan:
+    """R-NDF relational transfer with the skill's reference descriptors: the keypoint frame is
+    found on the observed target and on the observed source (each by descriptor matching,
+    started from the canonical frames' transfer); ``T_move = T_kp_target @ inv(T_kp_source)``."""
+    X = np.asarray(placement.query_points, dtype=np.float64)
+    out = []
+    for field, cloud, desc, T_init in (
+        (target_field, target_cloud, placement.target_descriptors, T_world_canon_target @ placement.T_target_keypoint),
+        (source_field, source_cloud, placement.source_descriptors, T_world_canon_source @ placement.T_source_keypoint),
+    ):
+        lat = field.encode(cloud)
+        d = torch.as_tensor(np.asarray(desc), dtype=torch.float32)
+        with torch.enable_grad():
+            T, loss = optimise_pose(field, lat, d, X, T_init[None], iters=cfg.object_iters, lr=cfg.lr,
+                                    noise=cfg.noise, seed=cfg.seed)
+        out.append((T[0], float(loss[0])))
+    (T_kt, lt), (T_ks, ls) = out
+    return PlacementPlan(T_kt @ invert_T(T_ks), T_kt, T_ks, (lt, ls))

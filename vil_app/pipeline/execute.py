@@ -1,0 +1,416 @@
+"""``vil-app execute``: a learned skill performed by the simulated robot on novel objects.
+
+Per trial (paper, "MIMO-based Grasp Framework" (c)): head camera RGB-D -> table and object
+segmentation -> roles by which category's MIMO explains each cloud -> MIMO reconstruction ->
+grasps sampled from the skill's GMM (canonical frame) -> transferred to the observed object ->
+scored by the grasp evaluator and refined where p < xi -> the best reachable grasp -> placement
+target by relational transfer -> hand trajectory from the skill's movement primitive adapted to
+the current hand pose, the grasp (via-point) and the goal -> IK -> PD-tracked execution, hand
+closing, task motion, release -> grasp and rearrangement checks.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from vil_app.config import save_config
+from vil_app.errors import VilError
+from vil_app.geometry.se3 import invert_T, make_T, rotation_angle_deg
+from vil_app.io import atomic_write_text
+from vil_app.rendering.noise import DepthNoise, apply_depth_noise
+
+
+@dataclass(frozen=True)
+class ExecuteConfig:
+    """Options of ``vil-app execute`` (defaults are the benchmark protocol's)."""
+
+    robot: str = "armar-de-sim"
+    trials: int = 3
+    seed: int = 0
+    pose: Literal["upright", "arbitrary"] = "upright"
+    split: Literal["test", "ood"] = "test"
+    scene: Literal["random", "demo"] = "random"
+    mimo_variant: str = ""
+    """MIMO variant to use ("" = the skill's)."""
+    grasp_samples: int = 24
+    use_evaluator: bool = True
+    xi: float = 0.9
+    """Refine a grasp when the evaluator's success probability is below this."""
+    refine_lr: float = 1e-3
+    refine_steps: int = 30
+    camera_noise: bool = True
+    pregrasp_offset: float = 0.10
+    lift_check_height: float = 0.05
+    """Grasp success: the source rose at least this much above its start and moves with the hand."""
+    vmp_waypoints: int = 14
+    transport_seconds: float = 4.0
+    object_transfer_iters: int = 100
+    object_transfer_starts: int = 10
+    grasp_transfer_iters: int = 40
+    completion_points: int = 1500
+    record_every_steps: int = 20
+    """Log the robot and objects to the recording every this many physics steps."""
+
+
+@dataclass
+class TrialReport:
+    index: int
+    source: str
+    target: str
+    grasp_success: bool = False
+    rearrange_success: bool = False
+    reason: str = ""
+    timings: dict[str, float] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ExecuteReport:
+    skill: str
+    task: str
+    config: dict[str, Any]
+    trials: list[TrialReport]
+
+    @property
+    def grasp_rate(self) -> float:
+        return float(np.mean([t.grasp_success for t in self.trials])) if self.trials else 0.0
+
+    @property
+    def rearrange_rate(self) -> float:
+        return float(np.mean([t.rearrange_success for t in self.trials])) if self.trials else 0.0
+
+    def failure_reasons(self) -> dict[str, int]:
+        return dict(Counter(t.reason for t in self.trials if not t.rearrange_success))
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "skill": self.skill, "task": self.task, "config": self.config,
+            "grasp_success": self.grasp_rate, "rearrange_success": self.rearrange_rate,
+            "failure_reasons": self.failure_reasons(), "trials": [asdict(t) for t in self.trials],
+        }
+
+
+class _EpisodeLogger:
+    """Logs the robot's links and the objects on ``sim_time`` every few physics steps."""
+
+    def __init__(self, rec: Any, sim: Any, every: int, t_offset: float, side: str) -> None:
+        from vil_app.viz.core import log_mesh
+
+        self.rec, self.every, self.t_offset, self.side = rec, every, t_offset, side
+        self.links = [l for l in sim.links if l.name in sim.robot.link_meshes]
+        for l in self.links:
+            log_mesh(rec, f"execute/world/robot/{l.name}", sim.robot.link_meshes[l.name], (120, 120, 135))
+        for name, (obj, _) in sim.objects.items():
+            log_mesh(rec, f"execute/world/objects/{name}", obj.mesh, (200, 80, 60) if name == "source" else (70, 120, 210))
+
+    def __call__(self, sim: Any) -> None:
+        if sim.n_steps % self.every:
+            return
+        from vil_app.sim.scene import T_from_pose
+        from vil_app.viz.core import log_pose, set_sim_time
+
+        set_sim_time(self.rec, self.t_offset + sim.time)
+        for l in self.links:
+            log_pose(self.rec, f"execute/world/robot/{l.name}", T_from_pose(l.entity_pose))
+        for name in sim.objects:
+            log_pose(self.rec, f"execute/world/objects/{name}", sim.object_pose(name))
+        palm = sim.link_pose(f"{self.side}_palm")
+        self.rec.log("execute/world/palm", _rr().Points3D([palm[:3, 3]], radii=0.004, colors=[[250, 200, 0]]))
+
+
+def _rr() -> Any:
+    import rerun as rr
+
+    return rr
+
+
+class Executor:
+    """Runs trials of one skill. Loads MIMO fields and the evaluator once."""
+
+    def __init__(self, skill: Any, cfg: ExecuteConfig, rec: Any = None, objects: tuple[Path, ...] = ()) -> None:
+        from vil_app.grasping.hand_model import load_hand
+        from vil_app.grasping.retarget import palm_offset
+        from vil_app.mimo.field import load_mimo
+        from vil_app.robots import get_robot
+
+        get_robot(cfg.robot)  # unknown robot -> VilError listing the known ones
+        self.skill, self.cfg, self.rec, self.objects = skill, cfg, rec, objects
+        variant = cfg.mimo_variant or skill.mimo_variant
+        self.source_field = load_mimo(skill.source_category, variant)
+        self.target_field = load_mimo(skill.target_category, variant)
+        self.evaluator = None
+        if cfg.use_evaluator:
+            from vil_app.grasping.evaluator import load_evaluator
+
+            self.evaluator = load_evaluator()
+        self.side = skill.hand_side
+        self.hand = load_hand(side=self.side)  # type: ignore[arg-type]
+        self.T_palm_hand = palm_offset(self.hand)
+        self.t_offset = 0.0
+
+    # ------------------------------------------------------------------ stages
+    def _observe(self, sim: Any, rng: np.random.Generator) -> tuple[Any, Any, np.ndarray]:
+        """Head camera RGB-D (with the depth noise model) -> table + two object clouds."""
+        from vil_app.perception.single_view import segment_tabletop
+        from vil_app.rendering.raycast import RGBDFrame, render_rgbd
+
+        K = sim.robot.camera.intrinsics
+        T_wc = sim.T_world_camera()
+        scene_objects = sim.scene_objects()
+        frame = render_rgbd(scene_objects, K, T_wc, renderer=sim.renderer, with_normals=self.cfg.camera_noise)
+        depth = frame.depth
+        if self.cfg.camera_noise:
+            depth = apply_depth_noise(frame.depth, frame.normals, K, DepthNoise(), rng)
+        robot_meshes = [o.mesh.copy().apply_transform(o.T_world_obj) for o in scene_objects if o.name.startswith("robot/")]
+        obs = segment_tabletop(depth, K, T_wc, robot_meshes=robot_meshes, n_objects=2)
+        if self.rec is not None:
+            from vil_app.viz.rgbd import log_rgbd
+
+            # what the robot saw: rgb and noisy depth (the renderer's instance ids are not shown)
+            seen = RGBDFrame(frame.rgb, depth, np.zeros_like(frame.seg))
+            log_rgbd(self.rec, "execute/head_camera", seen, K, T_wc)
+        return obs, K, T_wc
+
+    def _assign_roles(self, clouds: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Which cloud is the source: the assignment whose two categories' MIMO fields explain
+        the clouds best (mean |occupancy logit| at the observed surface points, which a field
+        of the right category keeps near the 0.5 level set)."""
+        def misfit(field: Any, cloud: np.ndarray) -> float:
+            lat = field.encode(cloud)
+            p = np.clip(field.occupancy(lat, cloud), 1e-4, 1 - 1e-4)
+            return float(np.mean(np.abs(np.log(p / (1 - p)))))
+
+        a, b = clouds[0], clouds[1]
+        keep = misfit(self.source_field, a) + misfit(self.target_field, b)
+        swap = misfit(self.source_field, b) + misfit(self.target_field, a)
+        return (a, b) if keep <= swap else (b, a)
+
+    def _score(self, cloud: np.ndarray, T_world_hand: np.ndarray) -> np.ndarray:
+        if self.evaluator is None:
+            return np.full(len(T_world_hand), np.nan)
+        return np.asarray(self.evaluator.predict(self.source_field, cloud, T_world_hand), dtype=np.float64)
+
+    def _refine(self, cloud: np.ndarray, T_world_hand: np.ndarray) -> np.ndarray:
+        assert self.evaluator is not None
+        return np.asarray(self.evaluator.refine(self.source_field, cloud, T_world_hand, lr=self.cfg.refine_lr,
+                                                steps=self.cfg.refine_steps))
+
+    # ------------------------------------------------------------------ one trial
+    def run_trial(self, index: int) -> TrialReport:
+        from vil_app.grasping.inference import TransferConfig, plan_placement, transfer_grasps, transfer_object_frame
+        from vil_app.mimo.field import complete_cloud
+        from vil_app.motion.vmp import ViaPoint
+        from vil_app.pipeline.trial_scene import make_trial_scene, trial_instances
+        from vil_app.sim.rearrange import check_place, check_pour
+        from vil_app.sim.robot_sim import RobotSceneConfig, RobotSim
+
+        cfg, skill = self.cfg, self.skill
+        rng = np.random.default_rng([cfg.seed, index])
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+
+        def lap(name: str) -> None:
+            nonlocal t0
+            now = time.perf_counter()
+            timings[name] = round(now - t0, 3)
+            t0 = now
+
+        src, tgt = trial_instances(skill.source_category, skill.target_category, cfg.split,
+                                   1000 * cfg.seed + index, self.objects)
+        report = TrialReport(index, src.name, tgt.name, timings=timings)
+        scene = make_trial_scene(src, tgt, cfg.pose, rng)
+        sim = RobotSim(RobotSceneConfig(seed=int(rng.integers(1 << 31))))
+        sim.add_object(src, scene.T_world_source, "source")
+        sim.add_object(tgt, scene.T_world_target, "target")
+        logger = None
+        if self.rec is not None:
+            logger = _EpisodeLogger(self.rec, sim, cfg.record_every_steps, self.t_offset, self.side)
+            sim.step_callbacks.append(logger)
+        sim.settle(1.5 if scene.settle_with_physics else 0.3)
+        sim.look_at(np.array([0.6, -0.08, sim.table_top]))
+        sim.settle(0.5)
+        lap("scene")
+
+        try:
+            obs, K, T_wc = self._observe(sim, rng)
+        except VilError as e:
+            report.reason = "segmentation_failed"
+            report.metrics["error"] = str(e)
+            return self._finish(report, sim)
+        src_partial, tgt_partial = self._assign_roles(obs.clouds)
+        lap("perception")
+
+        src_cloud = complete_cloud(self.source_field, src_partial, cfg.completion_points, seed=index)
+        tgt_cloud = complete_cloud(self.target_field, tgt_partial, cfg.completion_points, seed=index + 1)
+        lap("reconstruction")
+        if self.rec is not None:
+            from vil_app.viz.core import log_points
+
+            log_points(self.rec, "execute/world/observed/source", src_partial, (230, 120, 60), static=False)
+            log_points(self.rec, "execute/world/observed/target", tgt_partial, (60, 140, 230), static=False)
+            log_points(self.rec, "mimo/reconstruction/source", src_cloud, (230, 160, 120))
+            log_points(self.rec, "mimo/reconstruction/target", tgt_cloud, (120, 170, 230))
+
+        tcfg = TransferConfig(object_starts=cfg.object_transfer_starts, object_iters=cfg.object_transfer_iters,
+                              grasp_iters=cfg.grasp_transfer_iters, seed=int(rng.integers(1 << 31)))
+        G = skill.sample_grasps(cfg.grasp_samples, rng)
+        tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, src_cloud, tcfg)
+        T_cands = tg.T_world_hand
+        lap("grasp_transfer")
+        p = self._score(src_cloud, T_cands)
+        if self.evaluator is not None:
+            low = p < cfg.xi
+            if low.any():
+                T_cands = T_cands.copy()
+                T_cands[low] = self._refine(src_cloud, T_cands[low])
+                p[low] = self._score(src_cloud, T_cands[low])
+            order = np.argsort(-p)
+        else:
+            order = np.argsort(tg.losses)
+        lap("evaluation")
+        if self.rec is not None:
+            from vil_app.viz.rgbd import log_frames
+
+            log_frames(self.rec, "grasping/candidates", T_cands)
+
+        T_grasp = None
+        for k in order:
+            T = T_cands[k]
+            T_pre = T @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
+            try:
+                sim.plan_hand_poses(self.side, [T_pre, T])
+            except VilError:
+                continue
+            T_grasp = T
+            report.metrics["grasp_score"] = float(p[k]) if np.isfinite(p[k]) else None
+            report.metrics["grasp_descriptor_loss"] = float(tg.losses[k])
+            break
+        lap("reachability")
+        if T_grasp is None:
+            report.reason = "unreachable"
+            return self._finish(report, sim)
+        if self.rec is not None:
+            from vil_app.viz.rgbd import log_axes
+
+            log_axes(self.rec, "grasping/chosen", T_grasp, 0.08)
+
+        tgt_frame = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg)
+        plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
+                              tg.T_world_canon, tgt_frame.T, tcfg)
+        T_goal = plan.T_move @ T_grasp
+        lap("placement")
+
+        # Hand trajectory: the demo's palm primitive, adapted, mapped to the robot hand frame.
+        off, inv_off = self.T_palm_hand, invert_T(self.T_palm_hand)
+        T_now = sim.link_pose(f"{self.side}_palm")
+        T_pre = T_grasp @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
+        gp = float(np.clip(skill.grasp_phase, 0.05, 0.95))
+        vmp = skill.primitive
+        approach_vmp = vmp.adapt(start=T_now @ inv_off, via_points=[ViaPoint(gp, T_pre @ inv_off)])
+        xs_a = np.linspace(1.0, gp, 6)[1:]
+        approach = [T @ off for T in approach_vmp.rollout(xs_a)]
+        transport_vmp = vmp.adapt(goal=T_goal @ inv_off, via_points=[ViaPoint(gp, T_grasp @ inv_off)])
+        xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
+        transport = [T @ off for T in transport_vmp.rollout(xs_t)]
+        if self.rec is not None:
+            self.rec.log("execute/world/planned", _rr().LineStrips3D([np.array([T[:3, 3] for T in approach + [T_grasp] + transport])],
+                                                                     colors=[[255, 220, 0]], radii=0.003))
+        lap("motion_planning")
+
+        try:
+            sim.set_hand(self.side, 0.0, 0.35, 0.3)
+            sim.execute_hand_poses(self.side, approach, [0.4] * len(approach))
+            sim.execute_hand_poses(self.side, [T_grasp], [1.0])
+            sim.set_hand(self.side, 1.0, 1.0, 0.6)
+            z0 = sim.object_pose("source")[2, 3]
+            T_palm0 = sim.link_pose(f"{self.side}_palm")
+            T_rel0 = invert_T(T_palm0) @ sim.object_pose("source")
+            half = max(1, len(transport) // 3)
+            dt = cfg.transport_seconds / len(transport)
+            sim.execute_hand_poses(self.side, transport[:half], [dt] * half)
+            lifted = sim.object_pose("source")[2, 3] - z0
+            T_palm1 = sim.link_pose(f"{self.side}_palm")
+            drift = invert_T(T_rel0) @ invert_T(T_palm1) @ sim.object_pose("source")
+            report.metrics["lift_m"] = float(lifted)
+            report.metrics["grasp_drift_m"] = float(np.linalg.norm(drift[:3, 3]))
+            report.grasp_success = bool(lifted > cfg.lift_check_height and np.linalg.norm(drift[:3, 3]) < 0.03)
+            if not report.grasp_success:
+                report.reason = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
+                return self._finish(report, sim)
+            sim.execute_hand_poses(self.side, transport[half:], [dt] * (len(transport) - half))
+        except VilError as e:
+            report.reason = "unreachable"
+            report.metrics["error"] = str(e)
+            return self._finish(report, sim)
+        lap("execution")
+
+        if skill.kind == "pour":
+            sim.settle(0.5)
+            res = check_pour(src, tgt, sim.object_pose("source"), sim.object_pose("target"))
+        else:
+            sim.set_hand(self.side, 0.0, 0.0, 0.4)
+            traj = []
+            for _ in range(10):
+                sim.settle(0.1)
+                traj.append(sim.object_pose("source"))
+            res = check_place(src, tgt, sim.object_pose("source"), sim.object_pose("target"), np.array(traj))
+        lap("checks")
+        report.rearrange_success = bool(res.success)
+        report.reason = "success" if res.success else res.reason
+        report.metrics.update({k: float(v) for k, v in res.metrics.items()})
+        return self._finish(report, sim)
+
+    def _finish(self, report: TrialReport, sim: Any) -> TrialReport:
+        self.t_offset += sim.time + 1.0
+        if self.rec is not None:
+            from vil_app.viz.core import log_scalar
+
+            self.rec.log("execute/outcome", _rr().TextLog(
+                f"trial {report.index}: grasp={'ok' if report.grasp_success else 'fail'} "
+                f"task={'ok' if report.rearrange_success else 'fail'} ({report.reason})"))
+            log_scalar(self.rec, "metrics/grasp_success", float(report.grasp_success))
+            log_scalar(self.rec, "metrics/rearrange_success", float(report.rearrange_success))
+        return report
+
+
+def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tuple[Path, ...] = (),
+                progress: bool = True) -> ExecuteReport:
+    """Run ``cfg.trials`` trials of the skill in ``skill_dir``; writes ``report.json``,
+    ``config.yaml`` and ``execute.rrd`` into ``out_dir``."""
+    from vil_app.pipeline.skill import Skill
+    from vil_app.viz.blueprint import send_blueprint
+    from vil_app.viz.core import close_recording, open_recording
+
+    skill = Skill.load(skill_dir)
+    if cfg.scene == "demo":
+        raise VilError("--scene demo is not available yet: replaying on the demonstration's objects "
+                       "needs their reconstruction from the video; use --scene random")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, out_dir / "config.yaml")
+    rec = open_recording("vil-app execute", out_dir / "execute.rrd")
+    send_blueprint(rec, "execute")
+    trials: list[TrialReport] = []
+    try:
+        ex = Executor(skill, cfg, rec, objects)
+        from rich.progress import Progress
+
+        with Progress(disable=not progress) as bar:
+            task = bar.add_task(f"executing {skill.task}", total=cfg.trials)
+            for i in range(cfg.trials):
+                trials.append(ex.run_trial(i))
+                bar.advance(task)
+    finally:
+        close_recording(rec)
+    from vil_app.config import to_dict
+
+    report = ExecuteReport(str(skill_dir), skill.task, to_dict(cfg), trials)
+    atomic_write_text(out_dir / "report.json", json.dumps(report.to_json(), indent=2, default=float))
+    return report
