@@ -201,3 +201,8 @@ def test_imported_part_labels_agree_with_the_generator(tmp_path: Path, cat: str)
         assert abs(rep.yaw_deg) < 1.0 or abs(abs(rep.yaw_deg) - 180.0) < 1.0
     agree = np.mean(inst.part_labels(pts) == src.part_labels(pts))
     assert agree > 0.8, agree
+
+
+@pytest.mark.parametrize("extent,expected", [(0.11, 1.0), (1.5, 1.0), (110.0, 0.001), (12.0, 0.01)])
+def test_auto_scale_guesses_units(extent: float, expected: float) -> None:
+    assert choose_scale(extent, "auto", "x")[0] == pytest.approx(expected)

@@ -2,6 +2,7 @@
 
 Importing this package registers every category in ``CATEGORIES``; ``get_category(name)`` gives
 an instance of one (``sample(split, index)``, ``canonical()``, ``from_params(...)``).
+``load_object_mesh(path, category=...)`` imports a user's mesh file (repaired, canonical frame).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from vil_app.objects import bowl as _bowl  # noqa: F401
 from vil_app.objects import container as _container  # noqa: F401
 from vil_app.objects import mug as _mug  # noqa: F401
 from vil_app.objects.base import CATEGORIES, SPLITS, Category, ObjectInstance
+from vil_app.objects.mesh_import import RepairReport, import_mesh, load_object_mesh
 from vil_app.objects.procedural import ParamSpec, ProceduralCategory
 
 
@@ -30,6 +32,9 @@ __all__ = [
     "ObjectInstance",
     "ParamSpec",
     "ProceduralCategory",
+    "RepairReport",
     "category_names",
     "get_category",
+    "import_mesh",
+    "load_object_mesh",
 ]

@@ -45,6 +45,8 @@ SUPPORTED_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 UP_AXES = ("x", "-x", "y", "-y", "z", "-z")
 MIN_SIZE_M, MAX_SIZE_M = 0.01, 2.0
 """Largest extent an object may have after scaling (metres) -- a sanity check on units."""
+MAX_SEPARATE_BODIES = 64
+"""Bodies whose inside is tested one by one; smaller ones beyond that are tested as one."""
 _UNIT_GUESSES = ((1.0, "metres"), (0.001, "millimetres"), (0.01, "centimetres"), (0.0254, "inches"))
 
 
@@ -209,7 +211,9 @@ def choose_scale(extent: float, scale: float | str, source: str) -> tuple[float,
     if isinstance(scale, str):
         if scale != "auto":
             raise VilError(f"scale must be a number or 'auto', got {scale!r}")
-        for s, unit in _UNIT_GUESSES:
+        if MIN_SIZE_M <= extent <= MAX_SIZE_M:
+            return 1.0, f"auto: largest extent {extent:.4g} read as metres"
+        for s, unit in _UNIT_GUESSES[1:]:
             if 0.02 <= extent * s <= 1.0:
                 return s, f"auto: largest extent {extent:.4g} read as {unit}"
         raise VilError(f"{source}: largest extent {extent:.4g} is no plausible object size in metres, "
@@ -282,7 +286,9 @@ def repair_mesh(mesh: trimesh.Trimesh, *, resolution: int = 64, shell_voxels: fl
     udf = _o3d_scene(mesh).compute_distance(o3d.core.Tensor(grid)).numpy()
     inside = np.zeros(dims, dtype=bool)
     shell = np.full(dims, np.inf, dtype=np.float32)  # union of the shells: min of their SDFs
-    bodies = mesh.split(only_watertight=False)
+    bodies = sorted(mesh.split(only_watertight=False), key=lambda b: -b.area)
+    if len(bodies) > MAX_SEPARATE_BODIES:  # e.g. hundreds of small bits: test the small ones together
+        bodies = bodies[:MAX_SEPARATE_BODIES - 1] + [trimesh.util.concatenate(bodies[MAX_SEPARATE_BODIES - 1:])]
     shelled = 0
     for body in bodies:
         # Only grid points inside this body's box (plus a margin) can be inside it.
