@@ -59,7 +59,7 @@ def write_inspection(imp: MeshImport, out_dir: Path) -> dict[str, Path]:
 
 
 def register(app: typer.Typer) -> None:
-    mesh_app = typer.Typer(help="Import, repair and inspect object meshes; export procedural objects.",
+    mesh_app = typer.Typer(help="Import, repair and inspect meshes; export procedural objects.",
                            no_args_is_help=True)
     app.add_typer(mesh_app, name="mesh")
 
@@ -74,8 +74,11 @@ def register(app: typer.Typer) -> None:
         resolution: int = typer.Option(64, help="Voxels along the longest side for the repair remesh."),
         out: Path = typer.Option(Path("mesh_inspect"), help="Output directory for the recording and mesh."),
     ) -> None:
-        """Load a mesh, repair it into one watertight body in the canonical frame, report what was done
-        and write a Rerun recording (OUT/mesh_inspect.rrd) of raw vs repaired mesh and keypoints."""
+        """Repair a mesh into one watertight body in the canonical frame; show it.
+
+        Prints what was done and writes OUT/mesh_inspect.rrd (input beside the repaired mesh,
+        canonical frame, keypoints, parts) and the repaired mesh as PLY.
+        """
         from rich.console import Console
         from rich.table import Table
 
@@ -110,7 +113,7 @@ def register(app: typer.Typer) -> None:
         canonical: bool = typer.Option(False, help="Export the canonical (mean-parameter) instance."),
         out: Path = typer.Option(..., help="Output mesh file (.ply, .obj, .stl, .glb)."),
     ) -> None:
-        """Export one procedural object instance as a mesh file and print its parameters and keypoints."""
+        """Export one procedural object instance as a mesh file."""
         from rich.console import Console
         from rich.table import Table
 
