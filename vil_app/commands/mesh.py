@@ -74,7 +74,7 @@ def register(app: typer.Typer) -> None:
         resolution: int = typer.Option(64, help="Voxels along the longest side for the repair remesh."),
         out: Path = typer.Option(Path("mesh_inspect"), help="Output directory for the recording and mesh."),
     ) -> None:
-        """Repair a mesh into one watertight body in the canonical frame; show it.
+        """Repair a mesh into one watertight body in its canonical frame.
 
         Prints what was done and writes OUT/mesh_inspect.rrd (input beside the repaired mesh,
         canonical frame, keypoints, parts) and the repaired mesh as PLY.
