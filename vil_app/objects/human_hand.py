@@ -111,7 +111,7 @@ def _pts(dims: HandDimensions, a: Any) -> np.ndarray:
     return np.asarray(a, dtype=np.float64) * dims.scale
 
 
-def T_wrist_palm(side: HandSide = "right", dims: HandDimensions = HandDimensions()) -> np.ndarray:
+def T_wrist_palm(dims: HandDimensions = HandDimensions(), *, side: HandSide = "right") -> np.ndarray:
     """The fixed translation from the palm frame to the wrist frame (hand_frame.md); a left hand's
     is the mirror image (x negated)."""
     mcp = _pts(dims, dims.mcp)
@@ -126,20 +126,21 @@ def T_wrist_palm(side: HandSide = "right", dims: HandDimensions = HandDimensions
 def palm_frame(
     T_world_wrist: np.ndarray,
     joints: np.ndarray | None = None,
-    side: HandSide = "right",
     dims: HandDimensions = HandDimensions(),
+    *,
+    side: HandSide = "right",
 ) -> np.ndarray:
     """``T_world_palm`` for a wrist pose (``(4,4)`` or batch ``(B,4,4)``).
 
     The palm is rigid, so the joint angles do not change it; they are accepted so callers can
     pass a full hand state. Inverse relation: ``T_world_wrist = T_world_palm @ inv(T_wrist_palm)``.
     """
-    return np.asarray(T_world_wrist, dtype=np.float64) @ T_wrist_palm(side, dims)
+    return np.asarray(T_world_wrist, dtype=np.float64) @ T_wrist_palm(dims, side=side)
 
 
-def wrist_from_palm(T_world_palm: np.ndarray, side: HandSide = "right", dims: HandDimensions = HandDimensions()) -> np.ndarray:
+def wrist_from_palm(T_world_palm: np.ndarray, dims: HandDimensions = HandDimensions(), *, side: HandSide = "right") -> np.ndarray:
     """``T_world_wrist`` of a hand whose palm frame is ``T_world_palm``."""
-    Tp = T_wrist_palm(side, dims)
+    Tp = T_wrist_palm(dims, side=side)
     Tinv = np.eye(4)
     Tinv[:3, 3] = -Tp[:3, 3]
     return np.asarray(T_world_palm, dtype=np.float64) @ Tinv
@@ -582,10 +583,10 @@ class HandModel:
         return forward_kinematics(T_world_wrist, joints, self.side, self.dims)
 
     def palm(self, T_world_wrist: np.ndarray, joints: np.ndarray | None = None) -> np.ndarray:
-        return palm_frame(T_world_wrist, joints, self.side, self.dims)
+        return palm_frame(T_world_wrist, joints, self.dims, side=self.side)
 
     def wrist(self, T_world_palm: np.ndarray) -> np.ndarray:
-        return wrist_from_palm(T_world_palm, self.side, self.dims)
+        return wrist_from_palm(T_world_palm, self.dims, side=self.side)
 
     def mesh(self, T_world_wrist: np.ndarray, joints: np.ndarray, forearm_dir_world: np.ndarray | None = None) -> trimesh.Trimesh:
         return hand_mesh(T_world_wrist, joints, self.side, self.dims, forearm_dir_world)
