@@ -87,7 +87,7 @@ class CameraSpec:
         return Intrinsics(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 
     @classmethod
-    def from_intrinsics(cls, K: Intrinsics, depth_scale: float, T_world_cam: np.ndarray) -> "CameraSpec":
+    def from_intrinsics(cls, K: Intrinsics, depth_scale: float, T_world_cam: np.ndarray) -> CameraSpec:
         return cls(K.width, K.height, float(K.fx), float(K.fy), float(K.cx), float(K.cy), float(depth_scale),
                    np.asarray(T_world_cam, dtype=np.float64))
 
