@@ -4,9 +4,12 @@ Canonical frame: +z up, origin at the centre of the base on the table plane, met
 side of the footprint along x.
 
 Shape: a rounded-rectangle footprint (``length`` x ``width_ratio * length`` at the rim, corner
-radius ``corner`` x half the width), walls flaring outward by ``flare`` (the base is that
-fraction of the length smaller), ``wall`` and ``floor`` thickness. ``openness`` > 0 makes it a
+radius ``corner`` x half the width), walls flaring outward by ``flare`` (the base is that much
+shorter and narrower than the rim), ``wall`` and ``floor`` thickness. ``openness`` > 0 makes it a
 basket: vertical slots through every wall covering that fraction of its straight length.
+
+Sizes: at least 10 cm wide inside at the base in the training ranges, so that a mug or a bottle
+fits in (6 cm at the narrowest OOD instance).
 
 Keypoints: ``rim_px``, ``rim_nx``, ``rim_py``, ``rim_ny`` (rim top, middle of each edge),
 ``rim_corner_pp``, ``rim_corner_pn``, ``rim_corner_np``, ``rim_corner_nn`` (rim top at the corner
@@ -57,13 +60,13 @@ class ContainerCategory(ProceduralCategory):
         "rim_px", "rim_nx", "rim_py", "rim_ny", "rim_corner_pp", "rim_corner_pn", "rim_corner_np",
         "rim_corner_nn", "floor_centre", "base_centre")
     PARAMS: ClassVar[dict[str, ParamSpec]] = {
-        "length": ParamSpec(0.160, 0.280, 0.130, 0.320, "outer length at the rim, along x (m)"),
-        "width_ratio": ParamSpec(0.55, 1.00, 0.45, 1.00, "rim width (y) / length"),
+        "length": ParamSpec(0.200, 0.320, 0.180, 0.360, "outer length at the rim, along x (m)"),
+        "width_ratio": ParamSpec(0.65, 1.00, 0.58, 1.00, "rim width (y) / length"),
         "height": ParamSpec(0.060, 0.120, 0.045, 0.145, "height to the rim top (m)"),
         "wall": ParamSpec(0.0030, 0.0060, 0.0022, 0.0075, "wall thickness (m)"),
         "floor": ParamSpec(0.003, 0.006, 0.0025, 0.0075, "floor thickness (m)"),
         "corner": ParamSpec(0.08, 0.50, 0.04, 0.65, "corner radius / half the rim width"),
-        "flare": ParamSpec(0.00, 0.12, 0.00, 0.18, "(rim length - base length) / rim length"),
+        "flare": ParamSpec(0.000, 0.020, 0.000, 0.030, "rim size - base size, both ways (m)"),
         "openness": ParamSpec(-0.60, 0.60, -0.60, 0.75, "> 0: basket, slotted fraction of each wall"),
     }
 
@@ -72,7 +75,7 @@ class ContainerCategory(ProceduralCategory):
         """Outer length and width at height ``z``."""
         length, h = p["length"], p["height"]
         width = p["width_ratio"] * length
-        shrink = p["flare"] * length * (1.0 - z / h)
+        shrink = p["flare"] * (1.0 - z / h)
         return length - shrink, width - shrink
 
     def build_shape(self, p: dict[str, float]) -> tuple[trimesh.Trimesh, dict[str, np.ndarray]]:
