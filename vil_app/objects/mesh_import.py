@@ -71,7 +71,7 @@ class RepairReport:
     watertight_out: bool
     faces_out: int
     vertices_out: int
-    surface_error_mean_mm: float  # distance of the output vertices to the input surface
+    surface_error_mean_mm: float  # distance of the output surface (vertices + samples) to the input
     surface_error_max_mm: float
     up_axis: str
     scale: float
@@ -238,6 +238,26 @@ def _o3d_scene(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
     return scene
 
 
+def narrow_band_distance(scene: o3d.t.geometry.RaycastingScene, grid: np.ndarray, pitch: float,
+                         band: float = 3.0) -> np.ndarray:
+    """Unsigned distance on a regular grid (X, Y, Z, 3), exact within ``band`` voxels of the
+    surface and a lower bound (> ``band`` voxels) beyond: the exact query is slow far from the
+    surface, and only the band matters for the zero level set and the flood fill."""
+    import open3d as o3d
+
+    step = 4
+    coarse = np.ascontiguousarray(grid[::step, ::step, ::step])
+    d_coarse = scene.compute_distance(o3d.core.Tensor(coarse)).numpy()
+    near_idx = [np.minimum(np.rint(np.arange(n) / step).astype(int), m - 1)
+                for n, m in zip(grid.shape[:3], d_coarse.shape, strict=True)]
+    lower = d_coarse[np.ix_(*near_idx)] - np.sqrt(3.0) * 0.5 * step * pitch  # 1-Lipschitz bound
+    out = lower.astype(np.float32)
+    need = lower <= band * pitch
+    if np.any(need):
+        out[need] = scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(grid[need]))).numpy()
+    return out
+
+
 def _is_clean_body(mesh: trimesh.Trimesh) -> bool:
     return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.body_count == 1)
 
@@ -283,7 +303,7 @@ def repair_mesh(mesh: trimesh.Trimesh, *, resolution: int = 64, shell_voxels: fl
 
     import open3d as o3d
 
-    udf = _o3d_scene(mesh).compute_distance(o3d.core.Tensor(grid)).numpy()
+    udf = narrow_band_distance(_o3d_scene(mesh), grid, pitch)
     inside = np.zeros(dims, dtype=bool)
     shell = np.full(dims, np.inf, dtype=np.float32)  # union of the shells: min of their SDFs
     bodies = sorted(mesh.split(only_watertight=False), key=lambda b: -b.area)
@@ -305,7 +325,7 @@ def repair_mesh(mesh: trimesh.Trimesh, *, resolution: int = 64, shell_voxels: fl
         # it a one-sided sheet such as a cup modelled as one surface (give it a wall)? Flood the
         # space farther than ``hole_voxels`` from it in from the box border: if that reaches a
         # good part of the parity "inside", the openings are wide and the inside is not solid.
-        d_body = udf[box] if len(bodies) == 1 else scene.compute_distance(sub).numpy()
+        d_body = udf[box] if len(bodies) == 1 else narrow_band_distance(scene, grid[box], pitch)
         lab, _ = ndimage.label(d_body >= hole_voxels * pitch)
         faces = [lab[0], lab[-1], lab[:, 0], lab[:, -1], lab[:, :, 0], lab[:, :, -1]]
         border = np.unique(np.concatenate([f.ravel() for f in faces]))
@@ -469,7 +489,10 @@ def import_mesh(path: str | Path, category: str | None = None, up_axis: str | No
 
     import open3d as o3d
 
-    err = _o3d_scene(original).compute_distance(o3d.core.Tensor(np.asarray(out.vertices, np.float32))).numpy()
+    # how far the result strays from the input: its vertices and surface samples (faces too, so
+    # decimation's chords count); removed inner or dropped geometry is not counted
+    probe = np.concatenate([out.vertices, out.sample(4000, seed=0)]).astype(np.float32)
+    err = _o3d_scene(original).compute_distance(o3d.core.Tensor(probe)).numpy()
     kp = geometric_keypoints(out, category)
     part_names = CATEGORIES.get(category).PART_NAMES if category else ("object",)
     inst = ObjectInstance(category=category or "object", name=name or path.stem, mesh=out, keypoints=kp,
