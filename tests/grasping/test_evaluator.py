@@ -1,0 +1,133 @@
+"""Grasp evaluation network: AUC, training on features, save/load, refinement through a real
+(freshly initialised) MIMO field, the data cache layout, and the CLI registration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from vil_app.errors import VilError
+from vil_app.geometry.se3 import make_T
+from vil_app.grasping.evaluator import (
+    EvaluatorNetConfig,
+    EvaluatorTrainConfig,
+    load_evaluator,
+    roc_auc,
+    train_on_features,
+)
+from vil_app.grasping.evaluator_data import EvaluatorDataConfig, data_key, perturb_poses
+from vil_app.grasping.hand_model import load_hand
+from vil_app.mimo.field import MimoField
+from vil_app.mimo.model import MimoNet, ModelConfig
+
+
+def test_roc_auc() -> None:
+    y = np.array([0, 0, 1, 1], bool)
+    assert roc_auc(np.array([0.1, 0.2, 0.8, 0.9]), y) == 1.0
+    assert roc_auc(np.array([0.9, 0.8, 0.2, 0.1]), y) == 0.0
+    assert roc_auc(np.array([0.5, 0.5, 0.5, 0.5]), y) == 0.5
+    assert np.isnan(roc_auc(np.ones(3), np.ones(3, bool)))
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=400)
+    lab = rng.random(400) < 0.5
+    from itertools import product
+
+    pos, neg = s[lab], s[~lab]
+    brute = np.mean([(a > b) + 0.5 * (a == b) for a, b in product(pos, neg)])
+    assert roc_auc(s, lab) == pytest.approx(brute)
+
+
+def _toy_problem(field: MimoField, n: int, seed: int):  # type: ignore[no-untyped-def]
+    """Grasps around a cylinder; success = the palm centre within 4 cm of the cylinder axis and
+    the approach axis pointing at it (a geometric rule the descriptors can express)."""
+    rng = np.random.default_rng(seed)
+    mesh = trimesh.creation.cylinder(radius=0.025, height=0.12, sections=40)
+    pts, _ = trimesh.sample.sample_surface(mesh, 600, seed=seed)
+    poses = np.zeros((n, 4, 4))
+    labels = np.zeros(n, bool)
+    for i in range(n):
+        phi = rng.uniform(0, 2 * np.pi)
+        r = rng.uniform(0.03, 0.09)
+        zdir = -np.array([np.cos(phi), np.sin(phi), 0.0])
+        tilt = rng.normal(0, 0.6)
+        zdir = zdir * np.cos(tilt) + np.array([0, 0, 1.0]) * np.sin(tilt)
+        y = np.array([0, 0, 1.0]) - zdir * zdir[2]
+        y /= np.linalg.norm(y)
+        R = np.stack([np.cross(y, zdir), y, zdir], axis=1)
+        p = np.array([np.cos(phi), np.sin(phi), 0.0]) * r + np.array([0, 0, rng.uniform(-0.04, 0.04)])
+        poses[i] = make_T(R, p)
+        labels[i] = r < 0.055 and abs(tilt) < 0.5
+    return np.asarray(pts), poses, labels
+
+
+@pytest.fixture(scope="module")
+def toy():  # type: ignore[no-untyped-def]
+    torch.manual_seed(0)
+    field = MimoField(MimoNet(ModelConfig()), "test", "mimo4")
+    hand = load_hand()
+    pts, poses, labels = _toy_problem(field, 360, 0)
+    lat = field.encode(pts)
+    feats = np.concatenate([field.pose_descriptor(lat, poses[s : s + 60], hand.keypoints) for s in range(0, 360, 60)])
+    return field, hand, lat, poses, labels, feats
+
+
+def test_train_predict_save_load(toy, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    field, hand, lat, poses, labels, feats = toy
+    holdout = np.arange(len(labels)) % 5 == 0
+    cfg = EvaluatorTrainConfig(net=EvaluatorNetConfig(reduce_dim=8, hidden=(64,)), epochs=25, batch=64, lr=3e-3)
+    res = train_on_features(feats, labels, holdout, hand.keypoints, cfg)
+    assert res.metrics["holdout_auc"] > 0.85, res.metrics
+    assert res.metrics["n_holdout"] == int(holdout.sum())
+    ev = res.evaluator
+    p = ev.predict(field, lat, poses[holdout])
+    assert roc_auc(p, labels[holdout]) == pytest.approx(res.metrics["holdout_auc"], abs=1e-6)
+    path = tmp_path / "ev.pt"
+    ev.save(path)
+    back = load_evaluator(path)
+    np.testing.assert_allclose(back.predict(field, lat, poses[:20]), ev.predict(field, lat, poses[:20]), atol=1e-6)
+    with pytest.raises(VilError, match="no grasp evaluator"):
+        load_evaluator(tmp_path / "missing.pt")
+    # Refinement climbs the evaluator from a failing grasp.
+    probs = ev.predict(field, lat, poses)
+    i = int(np.argmin(np.where(labels, 1.0, probs) + np.where(probs > 0.05, 0.0, 1.0)))
+    r = ev.refine(poses[i], field, lat, lr=3e-3, xi=0.9, max_iters=40)
+    assert r.p_final > r.p_initial
+    assert r.iters > 0
+    np.testing.assert_allclose(r.T[:3, :3] @ r.T[:3, :3].T, np.eye(3), atol=1e-9)
+    # Already good enough: nothing to do.
+    j = int(np.argmax(probs))
+    done = ev.refine(poses[j], field, lat, xi=min(0.9, float(probs[j]) - 1e-6))
+    assert done.iters == 0 and np.array_equal(done.T, poses[j])
+
+
+def test_train_needs_both_classes(toy) -> None:  # type: ignore[no-untyped-def]
+    _, hand, _, _, labels, feats = toy
+    with pytest.raises(VilError, match="successful and failed"):
+        train_on_features(feats[:10], np.ones(10, bool), np.zeros(10, bool), hand.keypoints)
+
+
+def test_data_config_and_perturbation() -> None:
+    a = EvaluatorDataConfig(instances_per_category=10)
+    b = EvaluatorDataConfig(instances_per_category=99)
+    assert data_key(a) == data_key(b)  # more instances extend the same cache
+    assert data_key(a) != data_key(EvaluatorDataConfig(grasps_per_instance=7))
+    T = np.repeat(np.eye(4)[None], 100, 0)
+    P = perturb_poses(T, np.random.default_rng(0), (0.01, 0.03), (10.0, 30.0))
+    d = np.linalg.norm(P[:, :3, 3], axis=1)
+    assert d.min() >= 0.01 - 1e-12 and d.max() <= 0.03 + 1e-12
+    ang = np.degrees(np.arccos(np.clip((np.trace(P[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert ang.min() >= 10.0 - 1e-6 and ang.max() <= 30.0 + 1e-6
+
+
+def test_cli_registered() -> None:
+    from typer.testing import CliRunner
+
+    from vil_app.cli import app
+
+    res = CliRunner().invoke(app, ["train-evaluator", "--help"])
+    assert res.exit_code == 0
+    assert "--ship" in res.output and "--instances" in res.output

@@ -1,0 +1,343 @@
+"""Task-agnostic grasp evaluation network and gradient-ascent grasp refinement.
+
+Input of one grasp ``T_obj_hand`` on an object cloud P: the frozen MIMO point descriptors of
+the hand keypoints P^k (hand.yaml) moved by the grasp, phi(T x_k | P), shape (K, D). A linear
+map shared by all keypoints reduces each descriptor to ``reduce_dim`` values; an MLP over the
+concatenation gives the logit of the success probability. Trained with binary cross-entropy on
+sim-labelled grasps of all categories (``evaluator_data``), split by object instance.
+
+``refine``: if p(T) < xi (0.9), gradient ascent on log p(T) over a rotation vector and a
+translation (Adam, lr 1e-3), differentiating through the MIMO descriptors.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from vil_app.config import from_dict, to_dict
+from vil_app.errors import VilError
+from vil_app.paths import WEIGHTS_DIR
+
+EVALUATOR_WEIGHTS = WEIGHTS_DIR / "evaluator" / "evaluator.pt"
+
+
+@dataclass(frozen=True)
+class EvaluatorNetConfig:
+    reduce_dim: int = 24  # per-keypoint projection of the MIMO descriptor
+    hidden: tuple[int, ...] = (256, 128)
+    dropout: float = 0.1
+
+
+@dataclass(frozen=True)
+class EvaluatorTrainConfig:
+    net: EvaluatorNetConfig = field(default_factory=EvaluatorNetConfig)
+    epochs: int = 40
+    batch: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    holdout_every: int = 5  # instances with index % holdout_every == 0 are held out
+    n_points: int = 1500  # object cloud size for the descriptors
+    seed: int = 0
+
+
+class EvaluatorNet(nn.Module):
+    """(B, K, D) keypoint descriptors -> (B,) success logits."""
+
+    def __init__(self, n_keypoints: int, descriptor_dim: int, cfg: EvaluatorNetConfig = EvaluatorNetConfig()) -> None:
+        super().__init__()
+        self.n_keypoints = n_keypoints
+        self.descriptor_dim = descriptor_dim
+        self.cfg = cfg
+        self.proj = nn.Linear(descriptor_dim, cfg.reduce_dim)
+        layers: list[nn.Module] = []
+        d = n_keypoints * cfg.reduce_dim
+        for h in cfg.hidden:
+            layers += [nn.Linear(d, h), nn.ReLU(), nn.Dropout(cfg.dropout)]
+            d = h
+        layers.append(nn.Linear(d, 1))
+        self.mlp = nn.Sequential(*layers)
+
+    def forward(self, desc: torch.Tensor) -> torch.Tensor:
+        z = torch.relu(self.proj(desc)).flatten(1)
+        return self.mlp(z)[:, 0]
+
+
+@dataclass(frozen=True, eq=False)
+class RefineResult:
+    """The refined pose, success probability before and after, and the iterations run
+    (0 when the initial probability already reached ``xi``)."""
+
+    T: np.ndarray
+    p_initial: float
+    p_final: float
+    iters: int
+
+
+def _rotvec_to_matrix(w: torch.Tensor) -> torch.Tensor:
+    theta = torch.sqrt((w * w).sum(-1, keepdim=True) + 1e-12)
+    k = w / theta
+    K = torch.zeros(w.shape[0], 3, 3, dtype=w.dtype)
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K = K - K.transpose(1, 2)
+    s, c = torch.sin(theta)[..., None], torch.cos(theta)[..., None]
+    return torch.eye(3, dtype=w.dtype).expand_as(K) + s * K + (1 - c) * (K @ K)
+
+
+class GraspEvaluator:
+    """A trained evaluator bound to the hand keypoints it was trained with."""
+
+    def __init__(self, net: EvaluatorNet, keypoints: np.ndarray, meta: dict | None = None) -> None:
+        self.net = net.eval()
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+        self.keypoints = np.asarray(keypoints, dtype=np.float64)
+        self.meta = meta or {}
+        if self.keypoints.shape != (net.n_keypoints, 3):
+            raise VilError(f"evaluator expects {net.n_keypoints} keypoints, got {self.keypoints.shape}")
+
+    def _check_field(self, mimo) -> None:  # type: ignore[no-untyped-def]
+        if mimo.descriptor_dim != self.net.descriptor_dim:
+            raise VilError(f"the evaluator was trained on {self.net.descriptor_dim}-d MIMO descriptors, "
+                           f"this MIMO model gives {mimo.descriptor_dim}-d; retrain it (vil-app train-evaluator)")
+
+    def features(self, mimo, latent, poses: np.ndarray, batch: int = 128) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """(N, K, D) descriptors of the keypoints moved by each pose ``(N, 4, 4)``."""
+        self._check_field(mimo)
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+        out = [mimo.pose_descriptor(latent, poses[s : s + batch], self.keypoints) for s in range(0, len(poses), batch)]
+        return np.concatenate(out) if out else np.zeros((0, self.net.n_keypoints, self.net.descriptor_dim))
+
+    @torch.no_grad()
+    def predict(self, mimo, latent, poses: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """(N,) success probability of each grasp ``T_obj_hand`` on the encoded cloud."""
+        f = torch.as_tensor(self.features(mimo, latent, poses), dtype=torch.float32)
+        return torch.sigmoid(self.net(f)).double().numpy()
+
+    def refine(self, T: np.ndarray, mimo, latent, lr: float = 1e-3, xi: float = 0.9,  # type: ignore[no-untyped-def]
+               max_iters: int = 100) -> RefineResult:
+        """Gradient ascent on log p(T) (rotation vector about the palm centre + translation in
+        metres, Adam) until p >= ``xi`` or ``max_iters``; returns the best pose seen."""
+        self._check_field(mimo)
+        T = np.asarray(T, dtype=np.float64)
+        p0 = float(self.predict(mimo, latent, T[None])[0])
+        if p0 >= xi:
+            return RefineResult(T.copy(), p0, p0, 0)
+        R0 = torch.as_tensor(T[None, :3, :3], dtype=torch.float32)
+        t0 = torch.as_tensor(T[None, :3, 3], dtype=torch.float32)
+        X = torch.as_tensor(self.keypoints, dtype=torch.float32)
+        w = torch.zeros(1, 3, requires_grad=True)
+        dt = torch.zeros(1, 3, requires_grad=True)
+        opt = torch.optim.Adam([w, dt], lr=lr)
+        best_T, best_p, it = T.copy(), p0, 0
+        with torch.enable_grad():
+            for it in range(1, max_iters + 1):
+                Tt = torch.zeros(1, 4, 4)
+                Tt[:, :3, :3] = R0 @ _rotvec_to_matrix(w)
+                Tt[:, :3, 3] = t0 + dt
+                Tt[:, 3, 3] = 1.0
+                logit = self.net(mimo.pose_descriptor_t(latent, Tt, X))
+                p = float(torch.sigmoid(logit).item())
+                if p > best_p:
+                    best_p, best_T = p, Tt[0].detach().double().numpy()
+                if p >= xi:
+                    break
+                loss = -torch.nn.functional.logsigmoid(logit).sum()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        best_T[:3, :3] = _orthonormal(best_T[:3, :3])
+        return RefineResult(best_T, p0, float(best_p), it)
+
+    def save(self, path: Path) -> None:
+        from vil_app.io import atomic_path
+
+        payload = {
+            "state": self.net.state_dict(),
+            "n_keypoints": self.net.n_keypoints,
+            "descriptor_dim": self.net.descriptor_dim,
+            "net": to_dict(self.net.cfg),
+            "keypoints": self.keypoints,
+            "meta": self.meta,
+        }
+        with atomic_path(Path(path)) as tmp:
+            torch.save(payload, tmp)
+
+
+def _orthonormal(R: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(R)
+    return u @ vt
+
+
+def load_evaluator(path: Path = EVALUATOR_WEIGHTS) -> GraspEvaluator:
+    """The shipped (or a given) grasp evaluator."""
+    path = Path(path)
+    if not path.is_file():
+        raise VilError(f"no grasp evaluator weights at {path}; train them with: vil-app train-evaluator --ship")
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    net = EvaluatorNet(int(ck["n_keypoints"]), int(ck["descriptor_dim"]), from_dict(EvaluatorNetConfig, ck["net"]))
+    net.load_state_dict(ck["state"])
+    return GraspEvaluator(net, np.asarray(ck["keypoints"]), ck.get("meta", {}))
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+# ---------------------------------------------------------------------------------------------
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney U with tied ranks averaged); NaN if one class."""
+    from scipy.stats import rankdata
+
+    labels = np.asarray(labels, dtype=bool)
+    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    r = rankdata(scores)
+    return float((r[labels].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+@dataclass(frozen=True, eq=False)
+class EvaluatorTraining:
+    """The trained evaluator and its held-out metrics."""
+
+    evaluator: GraspEvaluator
+    metrics: dict[str, float]
+    history: list[dict[str, float]]
+
+
+def train_on_features(
+    feats: np.ndarray, labels: np.ndarray, holdout: np.ndarray, keypoints: np.ndarray,
+    cfg: EvaluatorTrainConfig = EvaluatorTrainConfig(), log: bool = False,
+) -> EvaluatorTraining:
+    """BCE training on precomputed features (N, K, D) with a boolean held-out mask; the epoch
+    with the best held-out AUC is kept."""
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    labels = np.asarray(labels, dtype=bool)
+    tr = np.nonzero(~holdout)[0]
+    te = np.nonzero(holdout)[0]
+    if len(tr) == 0 or labels[tr].all() or not labels[tr].any():
+        raise VilError("the evaluator needs successful and failed training grasps; generate more data")
+    net = EvaluatorNet(feats.shape[1], feats.shape[2], cfg.net)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    pos = float(labels[tr].mean())
+    loss_fn = nn.BCEWithLogitsLoss(pos_weight=torch.tensor((1 - pos) / pos))
+    X = torch.as_tensor(feats, dtype=torch.float32)
+    y = torch.as_tensor(labels, dtype=torch.float32)
+    best_state, best_auc, history = None, -1.0, []
+    t0 = time.perf_counter()
+    for ep in range(cfg.epochs):
+        net.train()
+        perm = tr[rng.permutation(len(tr))]
+        tot = 0.0
+        for s in range(0, len(perm), cfg.batch):
+            b = perm[s : s + cfg.batch]
+            loss = loss_fn(net(X[b]), y[b])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tot += float(loss.detach()) * len(b)
+        net.eval()
+        with torch.no_grad():
+            p_te = torch.sigmoid(net(X[te])).numpy() if len(te) else np.zeros(0)
+        auc = roc_auc(p_te, labels[te]) if len(te) else float("nan")
+        acc = float(((p_te >= 0.5) == labels[te]).mean()) if len(te) else float("nan")
+        history.append({"epoch": ep, "train_loss": tot / len(tr), "holdout_auc": auc, "holdout_acc": acc})
+        if log:
+            print(f"epoch {ep:3d} loss {tot / len(tr):.4f} held-out AUC {auc:.3f} acc {acc:.3f}", flush=True)
+        score = auc if np.isfinite(auc) else -tot
+        if best_state is None or score > best_auc:
+            best_auc = score
+            best_state = {k: v.clone() for k, v in net.state_dict().items()}
+    assert best_state is not None
+    net.load_state_dict(best_state)
+    net.eval()
+    with torch.no_grad():
+        p_te = torch.sigmoid(net(X[te])).numpy() if len(te) else np.zeros(0)
+        p_tr = torch.sigmoid(net(X[tr])).numpy()
+    metrics = {
+        "holdout_auc": roc_auc(p_te, labels[te]) if len(te) else float("nan"),
+        "holdout_accuracy": float(((p_te >= 0.5) == labels[te]).mean()) if len(te) else float("nan"),
+        "holdout_success_rate": float(labels[te].mean()) if len(te) else float("nan"),
+        "train_auc": roc_auc(p_tr, labels[tr]),
+        "n_train": int(len(tr)),
+        "n_holdout": int(len(te)),
+        "train_seconds": time.perf_counter() - t0,
+    }
+    meta = {"metrics": metrics, "config": to_dict(cfg)}
+    return EvaluatorTraining(GraspEvaluator(net, keypoints, meta), metrics, history)
+
+
+def instance_cloud(category: str, index: int, n: int, seed: int) -> np.ndarray:
+    """The full object cloud the evaluator sees for a training instance (surface samples)."""
+    import trimesh
+
+    from vil_app.objects import get_category
+
+    obj = get_category(category).sample("train", index)
+    pts, _ = trimesh.sample.sample_surface(obj.mesh, n, seed=seed)
+    return np.asarray(pts, dtype=np.float64)
+
+
+def build_features(data, fields: dict, keypoints: np.ndarray, n_points: int, seed: int,  # type: ignore[no-untyped-def]
+                   cache: Path | None = None) -> np.ndarray:
+    """(N, K, D) float16 features for every labelled grasp (``evaluator_data.LabelledGrasps``),
+    with each category's MIMO field; per-instance results cached as npz in ``cache``."""
+    out = None
+    keys = sorted(set(zip(data.categories.tolist(), data.indices.tolist())))
+    for cat, idx in keys:
+        m = np.nonzero((data.categories == cat) & (data.indices == idx))[0]
+        f = None
+        path = cache / f"{cat}_{idx:04d}_{fields[cat].variant}.npz" if cache is not None else None
+        if path is not None and path.exists():
+            with np.load(path) as z:
+                if z["feats"].shape[0] == len(m):
+                    f = z["feats"]
+        if f is None:
+            field_ = fields[cat]
+            lat = field_.encode(instance_cloud(cat, idx, n_points, seed))
+            X = keypoints
+            f = np.concatenate([field_.pose_descriptor(lat, data.poses[m[s : s + 64]], X)
+                                for s in range(0, len(m), 64)]).astype(np.float16)
+            if path is not None:
+                from vil_app.io import atomic_save_npz
+
+                atomic_save_npz(path, feats=f)
+        if out is None:
+            out = np.zeros((len(data.labels), f.shape[1], f.shape[2]), dtype=np.float16)
+        out[m] = f
+    if out is None:
+        raise VilError("no labelled grasps to build evaluator features from; run the data generation first")
+    return out
+
+
+def model_card(metrics: dict, train_cfg: EvaluatorTrainConfig, data_cfg, n_by_category: dict, variant: str,  # type: ignore[no-untyped-def]
+               seconds: float) -> str:
+    """Markdown model card of a trained evaluator."""
+    lines = [
+        "# Grasp evaluation network (task-agnostic)",
+        "",
+        "Frozen MIMO encoder/decoder descriptors of the ARMAR-DE hand keypoints P^k (hand.yaml) moved",
+        "by the grasp pose -> shared linear reduction per keypoint -> MLP -> success probability.",
+        "",
+        f"- MIMO variant: `{variant}` (per-category shipped weights)",
+        f"- data: sim grasp trials (`vil_app/grasping/evaluator_data.py`) on train instances: "
+        + ", ".join(f"{k}: {v} grasps" for k, v in n_by_category.items()),
+        f"- data config: `{json.dumps(to_dict(data_cfg))}`",
+        f"- training config: `{json.dumps(to_dict(train_cfg))}`",
+        f"- wall time (features + training, 2-core CPU shared with other jobs): {seconds:.0f} s",
+        "",
+        "## Held-out instances (every instance with index % holdout_every == 0)",
+        "",
+        "| metric | value |",
+        "|---|---|",
+    ]
+    for k, v in metrics.items():
+        lines.append(f"| {k} | {v:.4f} |" if isinstance(v, float) else f"| {k} | {v} |")
+    lines += ["", "Reproduce: `vil-app train-evaluator --ship` (resumes the cached trials).", ""]
+    return "\n".join(lines)
