@@ -184,6 +184,10 @@ def test_mesh_inspect_and_sample_commands(tmp_path: Path) -> None:
     paths = read_entity_paths(out / "mesh_inspect.rrd")
     assert {"/mesh/raw", "/mesh/repaired", "/mesh/canonical_frame", "/mesh/keypoints", "/mesh/parts"} <= paths
     assert trimesh.load(out / "mug_repaired.ply").is_watertight
+    import json
+
+    report = json.loads((out / "mesh_report.json").read_text())
+    assert report["watertight_out"] is True and "handle_centre" not in report["keypoints"]
     r = runner.invoke(app, ["mesh", "inspect", str(tmp_path / "nope.obj"), "--out", str(out)])
     assert r.exit_code != 0 and isinstance(r.exception, VilError)
 
@@ -206,3 +210,30 @@ def test_imported_part_labels_agree_with_the_generator(tmp_path: Path, cat: str)
 @pytest.mark.parametrize("extent,expected", [(0.11, 1.0), (1.5, 1.0), (110.0, 0.001), (12.0, 0.01)])
 def test_auto_scale_guesses_units(extent: float, expected: float) -> None:
     assert choose_scale(extent, "auto", "x")[0] == pytest.approx(expected)
+
+
+def test_narrow_band_distance_exact_near_surface_bound_beyond() -> None:
+    import open3d as o3d
+
+    from vil_app.objects.mesh_import import _o3d_scene, narrow_band_distance
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    pitch = 0.004
+    ax = np.arange(-0.08, 0.08 + 1e-9, pitch)
+    grid = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).astype(np.float32)
+    scene = _o3d_scene(sphere)
+    exact = scene.compute_distance(o3d.core.Tensor(grid)).numpy()
+    band = narrow_band_distance(scene, grid, pitch, band=3.0)
+    near = exact <= 3.0 * pitch
+    np.testing.assert_allclose(band[near], exact[near], atol=1e-7)
+    assert np.all(band[~near] <= exact[~near] + 1e-7) and np.all(band[~near] > 3.0 * pitch - 1e-7)
+
+
+def test_dense_clean_mesh_is_decimated_and_stays_closed(tmp_path: Path) -> None:
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.05)
+    path = tmp_path / "dense.stl"
+    sphere.export(path)
+    inst, rep = load_object_mesh(path, max_faces=3000)
+    _clean_single_body(inst.mesh)
+    assert not rep.remeshed and rep.faces_in == len(sphere.faces) and rep.faces_out <= 3000
+    assert rep.surface_error_max_mm < 1.0

@@ -20,12 +20,15 @@ PART_COLOURS: dict[str, tuple[int, int, int]] = {
 
 def write_inspection(imp: MeshImport, out_dir: Path) -> dict[str, Path]:
     """Write ``mesh_inspect.rrd`` (the input beside the repaired mesh, the canonical frame axes,
-    keypoints, surface points coloured by part) and the repaired mesh as PLY into ``out_dir``;
-    return their paths."""
+    keypoints, surface points coloured by part), the repaired mesh as PLY and the report as
+    ``mesh_report.json`` into ``out_dir``; return their paths."""
+    import dataclasses
+    import json
+
     import numpy as np
     import rerun as rr
 
-    from vil_app.io import atomic_write_bytes
+    from vil_app.io import atomic_write_bytes, atomic_write_text
     from vil_app.viz.blueprint import send_blueprint
     from vil_app.viz.core import close_recording, log_mesh, log_pose, open_recording
     from vil_app.viz.rgbd import log_frames
@@ -35,6 +38,10 @@ def write_inspection(imp: MeshImport, out_dir: Path) -> dict[str, Path]:
     rrd = out_dir / "mesh_inspect.rrd"
     ply = out_dir / f"{inst.name}_repaired.ply"
     atomic_write_bytes(ply, inst.mesh.export(file_type="ply"))
+    report = out_dir / "mesh_report.json"
+    data = dataclasses.asdict(imp.report) | {
+        "keypoints": {k: [float(x) for x in v] for k, v in inst.keypoints.items()}}
+    atomic_write_text(report, json.dumps(data, indent=2))
 
     rec = open_recording("vil-app mesh inspect", rrd)
     try:
@@ -55,7 +62,7 @@ def write_inspection(imp: MeshImport, out_dir: Path) -> dict[str, Path]:
         rec.log("mesh/parts", rr.Points3D(pts.astype(np.float32), colors=colours, radii=0.001), static=True)
     finally:
         close_recording(rec)
-    return {"rrd": rrd, "ply": ply}
+    return {"rrd": rrd, "ply": ply, "report": report}
 
 
 def register(app: typer.Typer) -> None:
@@ -102,7 +109,7 @@ def register(app: typer.Typer) -> None:
             table.add_row(f"keypoint {k}", "(" + ", ".join(f"{x:.4f}" for x in v) + ")")
         console = Console()
         console.print(table)
-        console.print(f"repaired mesh: {paths['ply']}")
+        console.print(f"repaired mesh: {paths['ply']}  report: {paths['report']}")
         console.print(f"recording: {paths['rrd']}  (open with: vil-app view {paths['rrd']})")
 
     @mesh_app.command("sample")
