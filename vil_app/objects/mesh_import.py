@@ -282,17 +282,20 @@ def repair_mesh(mesh: trimesh.Trimesh, *, resolution: int = 64, shell_voxels: fl
                 max_faces: int = 5000, occupancy_rays: int = 5,
                 hole_voxels: float = 2.0) -> RepairResult:
     """One closed, outward-oriented body from ``mesh`` (see the module doc for the method)."""
+    notes: list[str] = []
     if _is_clean_body(mesh):
         m = mesh.copy()
         if m.volume < 0:
             m.invert()
-        out = _decimate(m, max_faces, 1e-4 * float(m.extents.max()))
-        return RepairResult(out, False, 0.0, 1, 0, 0.0, ("input was one closed body: kept",))
+        try:
+            out = _decimate(m, max_faces, 1e-4 * float(m.extents.max()))
+            return RepairResult(out, False, 0.0, 1, 0, 0.0, ("input was one closed body: kept",))
+        except ValueError:  # closed by its edges but not a 2-manifold (e.g. pinched vertices)
+            notes.append("input closed but not a 2-manifold: remeshed")
 
     from scipy import ndimage
     from skimage.measure import marching_cubes
 
-    notes: list[str] = []
     ext = float(mesh.extents.max())
     pitch = ext / resolution
     pad = 4
@@ -368,7 +371,11 @@ def repair_mesh(mesh: trimesh.Trimesh, *, resolution: int = 64, shell_voxels: fl
             np.random.default_rng(0).choice(len(body.vertices), 2000, replace=False)]
         d = kept_scene.compute_distance(o3d.core.Tensor(np.asarray(probe, np.float32))).numpy()
         merged += int(np.median(d) < 2 * pitch)
-    out = _decimate(out, max_faces, 0.25 * pitch)
+    try:
+        out = _decimate(out, max_faces, 0.25 * pitch)
+    except ValueError as e:
+        raise VilError(f"repair failed: the remeshed surface is not a 2-manifold ({e}); try another "
+                       "--resolution or clean the mesh in a mesh editor") from e
     if not _is_clean_body(out):
         raise VilError("repair failed to produce one closed body (the input may be badly broken); "
                        "try a higher resolution or clean the mesh in a mesh editor")
