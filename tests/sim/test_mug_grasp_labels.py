@@ -7,7 +7,12 @@ import pytest
 
 from vil_app.objects import get_category
 from vil_app.sim.grasp_trial import GraspTrialWorld
-from vil_app.sim.reference_grasps import mug_handle_grasp, mug_rim_grasp, offset_grasp, rotated_about_approach
+from vil_app.sim.reference_grasps import (
+    mug_handle_grasp,
+    mug_rim_grasp,
+    offset_grasp,
+    rotated_about_approach,
+)
 
 
 @pytest.mark.slow

@@ -3,6 +3,7 @@ reachability over table-top grasp poses and the FK/IK round trip."""
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -33,8 +34,9 @@ def _jitter(T: np.ndarray, rng: np.random.Generator, n: int, trans: float = 0.00
 
 
 def table_grasp_grid(quick: bool) -> list[np.ndarray]:
-    """Right-hand grasp poses over the table in front of the robot (base frame): top-down with
-    four yaws and side grasps approaching forwards at three yaws; table top at 0.75 m."""
+    """Right-hand grasp poses over the table in front of the robot (base frame), table top at
+    0.75 m: top-down with the fingers pointing right, forward-right, forward and forward-left,
+    and side grasps approaching forwards (four variants)."""
     from vil_app.geometry.se3 import make_T, rotvec_to_matrix
 
     xs = np.linspace(0.45, 0.7, 2 if quick else 4)
@@ -42,8 +44,12 @@ def table_grasp_grid(quick: bool) -> list[np.ndarray]:
     zs = [0.8, 0.9] if not quick else [0.85]
     top = np.column_stack([[1, 0, 0], [0, -1, 0], [0, 0, -1.0]])
     side = np.column_stack([[0, 0, -1.0], [0, 1.0, 0], [1.0, 0, 0]])
-    orients = [rotvec_to_matrix([0, 0, a]) @ top for a in np.radians([0, 45, 90, -45])]
-    orients += [rotvec_to_matrix([0, 0, a]) @ side for a in np.radians([0, 30, -30])]
+    orients = [rotvec_to_matrix([0, 0, a]) @ top for a in np.radians([0, 45, 90, 135])]
+    # side grasps approaching forwards (hand x down) turned 0 / -30 deg, and with the hand
+    # flipped about the approach axis (hand x up) turned 0 / +30 deg
+    flip = np.diag([-1.0, -1.0, 1.0])
+    orients += [rotvec_to_matrix([0, 0, a]) @ side for a in np.radians([0, -30])]
+    orients += [rotvec_to_matrix([0, 0, a]) @ side @ flip for a in np.radians([0, 30])]
     if quick:
         orients = orients[::3]
     return [make_T(R, [x, y, z]) for x in xs for y in ys for z in zs for R in orients]
@@ -75,22 +81,44 @@ def run(out_dir: Path, quick: bool = False, seed: int = 0, trials: int = 20) -> 
         n = trials
     world = GraspTrialWorld(obj)
     poses = _jitter(T_good, rng, n)
-    walls = []
+    walls, cpus = [], []
     t0 = time.perf_counter()
     for i, T in enumerate(poses):
-        walls.append(world.run(T, seed=i).wall_time)
+        r = world.run(T, seed=i)
+        walls.append(r.wall_time)
+        cpus.append(r.cpu_time)
     seq_wall = time.perf_counter() - t0
-    results["trial_wall_s_mean"] = float(np.mean(walls))
-    results["trial_wall_s_max"] = float(np.max(walls))
-    results["trial_object"] = obj.name
-    rows.append(("grasp trial wall time, 1 core (mean / max)", f"{np.mean(walls):.2f} / {np.max(walls):.2f} s", "< 1.5 s"))
+    try:
+        load = float(os.getloadavg()[0])
+    except OSError:
+        load = float("nan")
+    results.update(
+        trial_object=obj.name,
+        trial_wall_s_mean=float(np.mean(walls)),
+        trial_wall_s_max=float(np.max(walls)),
+        trial_cpu_s_mean=float(np.mean(cpus)),
+        trial_cpu_s_max=float(np.max(cpus)),
+        load_average_1min=load,
+    )
+    rows.append(("grasp trial, one core: wall mean / max", f"{np.mean(walls):.2f} / {np.max(walls):.2f} s", "< 1.5 s"))
+    rows.append(("grasp trial, one core: CPU mean / max", f"{np.mean(cpus):.2f} / {np.max(cpus):.2f} s", "< 1.5 s"))
+    t0 = time.perf_counter()
+    run_grasp_trials(obj, poses[:2], seed=seed, workers=2)
+    start_wall = time.perf_counter() - t0
     t0 = time.perf_counter()
     batch = run_grasp_trials(obj, poses, seed=seed, workers=2)
     par_wall = time.perf_counter() - t0
-    results["trials_per_s_1_worker"] = n / seq_wall
-    results["trials_per_s_2_workers"] = n / par_wall
-    results["batch_success_rate"] = float(np.mean([r.success for r in batch]))
-    rows.append((f"trials/s: 1 process / 2 workers ({n} trials, incl. pool start)", f"{n / seq_wall:.2f} / {n / par_wall:.2f}", "report"))
+    steady = (n - 2) / max(par_wall - start_wall, 1e-6) if n > 2 else float("nan")
+    results.update(
+        trials_per_s_1_process=n / seq_wall,
+        trials_per_s_2_workers=n / par_wall,
+        trials_per_s_2_workers_after_start=steady,
+        pool_start_and_2_trials_s=start_wall,
+        batch_success_rate=float(np.mean([r.success for r in batch])),
+    )
+    rows.append((f"trials/s ({n} trials): 1 process / 2 workers", f"{n / seq_wall:.2f} / {n / par_wall:.2f}", "report"))
+    rows.append(("2 workers: pool start + 2 trials / trials/s after start", f"{start_wall:.1f} s / {steady:.2f}", "report"))
+    rows.append(("1-min load average during the run (2 cores)", f"{load:.1f}", "report"))
 
     # -- grasp labels on the canonical mug --------------------------------------------------------
     if not quick:

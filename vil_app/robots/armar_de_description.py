@@ -292,12 +292,12 @@ def body_links_joints(b: BodySpec = BODY) -> tuple[list[Link], list[Joint]]:
     joints: list[Joint] = []
     links.append(Link("base_x_link", [], 1.0))
     links.append(Link("base_y_link", [], 1.0))
-    bx, by, bz = b.base_size
+    bz = b.base_size[2]
     links.append(Link("platform", [Shape("box", b.base_size, (0, 0, bz / 2)), Shape("cylinder", (0.09, b.torso_z - bz), (-0.05, 0, bz + (b.torso_z - bz) / 2))], b.base_mass))
     joints.append(Joint("BaseX", "prismatic", "world_root", "base_x_link", axis=(1, 0, 0), lower=-10, upper=10, effort=1000, velocity=1.0))
     joints.append(Joint("BaseY", "prismatic", "base_x_link", "base_y_link", axis=(0, 1, 0), lower=-10, upper=10, effort=1000, velocity=1.0))
     joints.append(Joint("BaseYaw", "revolute", "base_y_link", "platform", axis=(0, 0, 1), lower=-math.pi, upper=math.pi, effort=1000, velocity=1.0))
-    tx, ty, tz = b.torso_size
+    tz = b.torso_size[2]
     links.append(Link("torso", [Shape("box", b.torso_size, (-0.05, 0, tz / 2 - 0.05))], b.torso_mass))
     joints.append(Joint("TorsoJoint", "prismatic", "platform", "torso", (0, 0, b.torso_z), axis=(0, 0, 1), lower=b.torso_range[0], upper=b.torso_range[1], effort=2000, velocity=0.2))
     # neck and head

@@ -24,7 +24,14 @@ from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T, rotation_angle_deg, rotvec_to_matrix
 from vil_app.objects.base import ObjectInstance
 from vil_app.sim.hand import FloatingHand
-from vil_app.sim.scene import PhysicsConfig, T_from_pose, add_mesh_actor, make_scene, pose_from_T, rigid_body
+from vil_app.sim.scene import (
+    PhysicsConfig,
+    T_from_pose,
+    add_mesh_actor,
+    make_scene,
+    pose_from_T,
+    rigid_body,
+)
 
 Reason = Literal[
     "success",
@@ -85,6 +92,7 @@ class GraspTrialResult:
     wall_time: float
     steps: int
     trace: SimTrace | None = None
+    cpu_time: float = 0.0  # process CPU seconds (PhysX runs on the calling thread: one core)
 
 
 def _drift(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -134,6 +142,7 @@ class GraspTrialWorld:
         """One trial of the hand pose ``T_obj_hand`` (hand frame -> object frame)."""
         cfg = self.cfg
         t_wall = time.perf_counter()
+        t_cpu = time.process_time()
         rng = np.random.default_rng(seed)
         T_obj_hand = np.asarray(T_obj_hand, dtype=np.float64)
         if T_obj_hand.shape != (4, 4):
@@ -178,9 +187,12 @@ class GraspTrialWorld:
                     {l.name: links[:, i] for i, l in enumerate(link_list)},
                     tuple(trace["phase"]),
                 )
-            return GraspTrialResult(reason == "success", reason, drift[0], drift[1], contacts, steps * self.dt, time.perf_counter() - t_wall, steps, tr)
+            return GraspTrialResult(
+                reason == "success", reason, drift[0], drift[1], contacts, steps * self.dt,
+                time.perf_counter() - t_wall, steps, tr, time.process_time() - t_cpu,
+            )
 
-        n_app = max(1, int(round(cfg.approach_time / self.dt)))
+        n_app = max(1, round(cfg.approach_time / self.dt))
         for i in range(n_app):
             s = _min_jerk((i + 1) / n_app)
             self.hand.set_float_target(pre * (1.0 - s))
@@ -190,7 +202,7 @@ class GraspTrialWorld:
         if moved > cfg.approach_move_tol:
             return finish("collision_at_approach")
 
-        n_close = max(1, int(round(cfg.close_time / self.dt)))
+        n_close = max(1, round(cfg.close_time / self.dt))
         for i in range(n_close):
             s = (i + 1) / n_close
             self.hand.fingers.set(
@@ -210,7 +222,7 @@ class GraspTrialWorld:
         def failed(d: tuple[float, float]) -> bool:
             return d[0] > cfg.drift_translation or d[1] > cfg.drift_rotation_deg
 
-        n_lift = max(1, int(round(cfg.lift_time / self.dt)))
+        n_lift = max(1, round(cfg.lift_time / self.dt))
         for i in range(n_lift):
             s = _min_jerk((i + 1) / n_lift)
             T = T_world_grasp.copy()
@@ -228,7 +240,7 @@ class GraspTrialWorld:
         trans_dir /= np.linalg.norm(trans_dir)
         rot_axis = rng.normal(size=3)
         rot_axis /= np.linalg.norm(rot_axis)
-        n_shake = int(round(cfg.shake_cycles / cfg.shake_frequency / self.dt))
+        n_shake = round(cfg.shake_cycles / cfg.shake_frequency / self.dt)
         amp_r = np.radians(cfg.shake_rotation_deg)
         for i in range(n_shake):
             t = (i + 1) * self.dt

@@ -25,7 +25,14 @@ from vil_app.errors import VilError
 from vil_app.geometry.se3 import apply_T, invert_T, make_T
 from vil_app.objects.base import ObjectInstance
 from vil_app.sim.hand import FloatingHand
-from vil_app.sim.scene import PhysicsConfig, T_from_pose, add_mesh_actor, add_table, make_scene, rigid_body
+from vil_app.sim.scene import (
+    PhysicsConfig,
+    T_from_pose,
+    add_mesh_actor,
+    add_table,
+    make_scene,
+    rigid_body,
+)
 
 TaskKind = Literal["pour", "place"]
 TASK_KINDS: tuple[str, ...] = ("pour", "place")
@@ -255,7 +262,7 @@ def run_rearrange_trial(
     steps(int(0.2 / dt))
 
     def move(T_a: np.ndarray, T_b: np.ndarray, seconds: float) -> None:
-        k = max(1, int(round(seconds / dt)))
+        k = max(1, round(seconds / dt))
         for i in range(k):
             s = (i + 1) / k
             s = 10 * s**3 - 15 * s**4 + 6 * s**5

@@ -25,10 +25,17 @@ from vil_app.geometry.se3 import invert_T, make_T
 from vil_app.motion.ik import ArmKinematics, IKConfig
 from vil_app.objects.base import ObjectInstance
 from vil_app.rendering.camera import Intrinsics
-from vil_app.rendering.raycast import RGBDFrame, Renderer, SceneObject, render_rgbd
+from vil_app.rendering.raycast import Renderer, RGBDFrame, SceneObject, render_rgbd
 from vil_app.robots.armar_de import ArmarDESim
 from vil_app.sim.hand import HandDrive, set_link_material, set_no_self_collision
-from vil_app.sim.scene import PhysicsConfig, T_from_pose, add_ground, add_mesh_actor, add_table, make_scene, rigid_body
+from vil_app.sim.scene import (
+    PhysicsConfig,
+    T_from_pose,
+    add_ground,
+    add_mesh_actor,
+    add_table,
+    make_scene,
+)
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -135,7 +142,7 @@ class RobotSim:
         return T_from_pose(self.objects[name][1].pose)
 
     def settle(self, seconds: float = 0.5) -> None:
-        self.step(int(round(seconds / self.dt)))
+        self.step(round(seconds / self.dt))
 
     # ---- kinematics ------------------------------------------------------------------------
     def arm(self, side: str) -> ArmKinematics:
@@ -173,7 +180,7 @@ class RobotSim:
         max_err = 0.0
         steps = 0
         for target, dur in zip(np.asarray(waypoints, dtype=np.float64), np.asarray(durations, dtype=np.float64)):
-            n_steps = max(1, int(round(dur / self.dt)))
+            n_steps = max(1, round(dur / self.dt))
             for i in range(n_steps):
                 s = (i + 1) / n_steps
                 s = 10 * s**3 - 15 * s**4 + 6 * s**5
@@ -221,7 +228,7 @@ class RobotSim:
         drive = self.hands[side]
         f0, t0 = drive.values["fingers"], drive.values["thumb"]
         thumb = fingers if thumb is None else thumb
-        n = max(1, int(round(seconds / self.dt)))
+        n = max(1, round(seconds / self.dt))
         for i in range(n):
             s = (i + 1) / n
             drive.set(f0 + (fingers - f0) * s, t0 + (thumb - t0) * s)

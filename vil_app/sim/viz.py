@@ -11,13 +11,19 @@ The caller passes the recording stream; these helpers never drive the simulation
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import rerun as rr
 
 from vil_app.paths import robots_dir
 from vil_app.robots.armar_de import urdf_link_meshes
 from vil_app.viz.core import TIMELINE_SIM, log_mesh, log_pose
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from vil_app.sim.grasp_trial import GraspTrialResult
+    from vil_app.sim.robot_sim import RobotSim
 
 
 def _set_time(rec: rr.RecordingStream, t: float) -> None:
@@ -27,15 +33,15 @@ def _set_time(rec: rr.RecordingStream, t: float) -> None:
 def log_grasp_trial(
     rec: rr.RecordingStream,
     root: str,
-    result: object,
-    obj_mesh: object,
+    result: GraspTrialResult,
+    obj_mesh: trimesh.Trimesh,
     side: str = "right",
 ) -> None:
     """Log a recorded grasp trial (``run(..., record=True)``) under ``root`` (e.g. ``sim/trial_0``)."""
-    trace = getattr(result, "trace", None)
+    trace = result.trace
     if trace is None:
         raise ValueError("the trial was not recorded; run it with record=True")
-    log_mesh(rec, f"{root}/object", obj_mesh, color=(200, 180, 120), static=True)  # type: ignore[arg-type]
+    log_mesh(rec, f"{root}/object", obj_mesh, color=(200, 180, 120), static=True)
     meshes = urdf_link_meshes(Path(robots_dir()) / "armar_de_hand" / f"armar_de_hand_{side}.urdf")
     for name in trace.link_poses:
         if name in meshes:
@@ -54,14 +60,15 @@ def log_grasp_trial(
             last_phase = trace.phase[k]
     rec.log(
         f"{root}/result",
-        rr.TextLog(f"{getattr(result, 'reason', '?')} drift {getattr(result, 'drift_translation', float('nan')):.4f} m; contacts "
-                   f"{', '.join(getattr(result, 'contact_links', ()))}"),
+        rr.TextLog(
+            f"{result.reason} drift {result.drift_translation:.4f} m; contacts {', '.join(result.contact_links)}"
+        ),
     )
 
 
 def log_robot_state(
     rec: rr.RecordingStream,
-    sim: object,
+    sim: RobotSim,
     root: str = "execute/world",
     camera_root: str | None = "execute/head_camera",
     meshes_logged: set[str] | None = None,
@@ -73,9 +80,9 @@ def log_robot_state(
     from vil_app.viz.rgbd import log_rgbd
 
     done = set() if meshes_logged is None else meshes_logged
-    _set_time(rec, float(getattr(sim, "time")))
-    robot = getattr(sim, "robot")
-    for link in getattr(sim, "links"):
+    _set_time(rec, sim.time)
+    robot = sim.robot
+    for link in sim.links:
         mesh = robot.link_meshes.get(link.name)
         if mesh is None:
             continue
@@ -84,13 +91,13 @@ def log_robot_state(
             log_mesh(rec, ent, mesh, color=(110, 110, 125), static=True)
             done.add(ent)
         log_pose(rec, ent, T_from_pose(link.entity_pose))
-    for name, (obj, entity) in getattr(sim, "objects").items():
+    for name, (obj, entity) in sim.objects.items():
         ent = f"{root}/objects/{name}"
         if ent not in done:
             log_mesh(rec, ent, obj.mesh, color=(200, 180, 120), static=True)
             done.add(ent)
         log_pose(rec, ent, T_from_pose(entity.pose))
     if camera_root is not None:
-        frame = sim.render_head_camera()  # type: ignore[attr-defined]
-        log_rgbd(rec, camera_root, frame, robot.camera.intrinsics, sim.T_world_camera())  # type: ignore[attr-defined]
+        frame = sim.render_head_camera()
+        log_rgbd(rec, camera_root, frame, robot.camera.intrinsics, sim.T_world_camera())
     return done
