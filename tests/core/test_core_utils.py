@@ -52,3 +52,14 @@ def test_atomic_dir_keeps_old_on_failure(tmp_path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["skill"]
     atomic_write_text(tmp_path / "x.txt", "hi")
     assert (tmp_path / "x.txt").read_text() == "hi"
+
+
+def test_atomic_files_get_normal_permissions(tmp_path) -> None:
+    import os
+    import stat
+
+    atomic_write_text(tmp_path / "p.txt", "x")
+    mode = stat.S_IMODE(os.stat(tmp_path / "p.txt").st_mode)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert mode == 0o666 & ~umask

@@ -45,6 +45,8 @@ class ExecuteConfig:
     """Refine a grasp when the evaluator's success probability is below this."""
     refine_lr: float = 1e-3
     refine_steps: int = 30
+    refine_top: int = 6
+    """Refine at most this many of the best-scored grasps (each until p >= xi or refine_steps)."""
     camera_noise: bool = True
     pregrasp_offset: float = 0.10
     lift_check_height: float = 0.05
@@ -134,7 +136,9 @@ def _rr() -> Any:
 class Executor:
     """Runs trials of one skill. Loads MIMO fields and the evaluator once."""
 
-    def __init__(self, skill: Any, cfg: ExecuteConfig, rec: Any = None, objects: tuple[Path, ...] = ()) -> None:
+    def __init__(self, skill: Any, cfg: ExecuteConfig, rec: Any = None, objects: tuple[Path, ...] = (),
+                 fields: tuple[Any, Any] | None = None) -> None:
+        """``fields``: (source, target) MIMO fields to use instead of the shipped weights."""
         from vil_app.grasping.hand_model import load_hand
         from vil_app.grasping.retarget import palm_offset
         from vil_app.mimo.field import load_mimo
@@ -143,8 +147,9 @@ class Executor:
         get_robot(cfg.robot)  # unknown robot -> VilError listing the known ones
         self.skill, self.cfg, self.rec, self.objects = skill, cfg, rec, objects
         variant = cfg.mimo_variant or skill.mimo_variant
-        self.source_field = load_mimo(skill.source_category, variant)
-        self.target_field = load_mimo(skill.target_category, variant)
+        if fields is None:
+            fields = (load_mimo(skill.source_category, variant), load_mimo(skill.target_category, variant))
+        self.source_field, self.target_field = fields
         self.evaluator = None
         if cfg.use_evaluator:
             from vil_app.grasping.evaluator import load_evaluator
@@ -192,15 +197,18 @@ class Executor:
         swap = misfit(self.source_field, b) + misfit(self.target_field, a)
         return (a, b) if keep <= swap else (b, a)
 
-    def _score(self, cloud: np.ndarray, T_world_hand: np.ndarray) -> np.ndarray:
+    def _score(self, latent: Any, T_world_hand: np.ndarray) -> np.ndarray:
+        """Evaluator success probabilities (NaN without an evaluator)."""
         if self.evaluator is None:
             return np.full(len(T_world_hand), np.nan)
-        return np.asarray(self.evaluator.predict(self.source_field, cloud, T_world_hand), dtype=np.float64)
+        return np.asarray(self.evaluator.predict(self.source_field, latent, T_world_hand), dtype=np.float64)
 
-    def _refine(self, cloud: np.ndarray, T_world_hand: np.ndarray) -> np.ndarray:
+    def _refine(self, latent: Any, T: np.ndarray) -> tuple[np.ndarray, float]:
+        """Gradient ascent on the evaluator from ``T`` (paper: when p < xi, lr 1e-3)."""
         assert self.evaluator is not None
-        return np.asarray(self.evaluator.refine(self.source_field, cloud, T_world_hand, lr=self.cfg.refine_lr,
-                                                steps=self.cfg.refine_steps))
+        r = self.evaluator.refine(T, self.source_field, latent, lr=self.cfg.refine_lr, xi=self.cfg.xi,
+                                  max_iters=self.cfg.refine_steps)
+        return r.T, r.p_final
 
     # ------------------------------------------------------------------ one trial
     def run_trial(self, index: int) -> TrialReport:
@@ -264,13 +272,14 @@ class Executor:
         tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, src_cloud, tcfg)
         T_cands = tg.T_world_hand
         lap("grasp_transfer")
-        p = self._score(src_cloud, T_cands)
+        lat_src = self.source_field.encode(src_cloud)
+        p = self._score(lat_src, T_cands)
         if self.evaluator is not None:
-            low = p < cfg.xi
-            if low.any():
-                T_cands = T_cands.copy()
-                T_cands[low] = self._refine(src_cloud, T_cands[low])
-                p[low] = self._score(src_cloud, T_cands[low])
+            report.metrics["p_before_refine"] = float(np.max(p))
+            T_cands = T_cands.copy()
+            for k in np.argsort(-p)[: cfg.refine_top]:
+                if p[k] < cfg.xi:
+                    T_cands[k], p[k] = self._refine(lat_src, T_cands[k])
             order = np.argsort(-p)
         else:
             order = np.argsort(tg.losses)
