@@ -35,3 +35,20 @@ def test_table_top_grasp_reachable_and_far_pose_unreachable() -> None:
     assert not res.success and res.reason == "unreachable"
     with pytest.raises(VilError, match="cannot reach"):
         arm.ik_or_raise(far)
+
+
+def test_head_look_at_points_the_camera() -> None:
+    from vil_app.geometry.se3 import invert_T
+    from vil_app.motion.ik import head_look_at
+    from vil_app.robots import get_robot
+
+    robot = get_robot("armar-de-sim")
+    q = robot.keyframe("home")
+    for target in [np.array([1.0, -0.2, 0.75]), np.array([0.8, 0.3, 0.9])]:
+        head = head_look_at(robot.link_poses, q, target)
+        T = robot.link_poses({**q, **head})[robot.camera.link]
+        d = invert_T(T)[:3, :3] @ (target - T[:3, 3])
+        assert np.degrees(np.arctan2(np.linalg.norm(d[:2]), d[2])) < 2.0
+    # a point too steeply below the head: the pitch stops at its limit
+    head = head_look_at(robot.link_poses, q, np.array([0.4, 0.0, 0.75]))
+    assert head["Neck_2_Pitch"] == pytest.approx(0.8)

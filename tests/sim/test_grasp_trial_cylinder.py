@@ -56,3 +56,11 @@ def test_same_seed_same_result_and_workers_agree() -> None:
     two = run_grasp_trials(obj, poses, seed=1, workers=2)
     assert [r.reason for r in one] == [r.reason for r in two] == ["success", "no_contact"]
     assert one[0].drift_translation == two[0].drift_translation
+
+
+def test_left_hand_mirror_grasp() -> None:
+    from vil_app.sim.grasp_trial import GraspTrialConfig
+
+    # the side grasp is symmetric in hand x, so the mirrored left hand holds the cylinder too
+    res = GraspTrialWorld(_cylinder(), GraspTrialConfig(side="left")).run(SIDE, seed=0)
+    assert res.success, res.reason

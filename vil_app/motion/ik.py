@@ -9,6 +9,7 @@ in the robot's base frame (the platform, after the holonomic base joints).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -163,3 +164,30 @@ class ArmKinematics:
             if short in values:
                 q[i] = values[short]
         return np.clip(q, self.lower, self.upper)
+
+
+def head_look_at(
+    link_poses: Callable[[dict[str, float]], dict[str, np.ndarray]],
+    q: dict[str, float],
+    point_world: np.ndarray,
+    camera_link: str = "head_camera",
+    yaw_limits: tuple[float, float] = (-1.0, 1.0),
+    pitch_limits: tuple[float, float] = (-0.8, 0.8),
+    iterations: int = 4,
+) -> dict[str, float]:
+    """Neck yaw/pitch that point the camera's optical axis (OpenCV z) at ``point_world``.
+
+    ``link_poses(q) -> {link: T_world_link}`` is the robot's FK (e.g. ``ArmarDESim.link_poses``);
+    the angles are refined a few times (the camera sits off the neck axes) and clipped to the
+    limits."""
+    point = np.asarray(point_world, dtype=np.float64)
+    q = dict(q)
+    q.setdefault("Neck_1_Yaw", 0.0)
+    q.setdefault("Neck_2_Pitch", 0.0)
+    for _ in range(iterations):
+        T = link_poses(q)[camera_link]
+        d = T[:3, :3].T @ (point - T[:3, 3])
+        # camera x right = negative yaw, camera y down = positive pitch
+        q["Neck_1_Yaw"] = float(np.clip(q["Neck_1_Yaw"] - np.arctan2(d[0], d[2]), *yaw_limits))
+        q["Neck_2_Pitch"] = float(np.clip(q["Neck_2_Pitch"] + np.arctan2(d[1], d[2]), *pitch_limits))
+    return {"Neck_1_Yaw": q["Neck_1_Yaw"], "Neck_2_Pitch": q["Neck_2_Pitch"]}

@@ -22,7 +22,7 @@ import trimesh
 
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T
-from vil_app.motion.ik import ArmKinematics, IKConfig
+from vil_app.motion.ik import ArmKinematics, IKConfig, head_look_at
 from vil_app.objects.base import ObjectInstance
 from vil_app.rendering.camera import Intrinsics
 from vil_app.rendering.raycast import Renderer, RGBDFrame, SceneObject, render_rgbd
@@ -154,20 +154,16 @@ class RobotSim:
         q = self.qpos()
         return np.array([q[n] for n in self.arm(side).joint_names])
 
-    def look_at(self, point_world: np.ndarray, iterations: int = 4) -> dict[str, float]:
-        """Neck yaw/pitch that point the camera's optical axis at ``point_world`` (clipped to the
-        joint limits); drives the head there and returns the values."""
-        point = np.asarray(point_world, dtype=np.float64)
-        q = self.qpos()
-        yaw_lim = self.joints["Neck_1_Yaw"].get_limits()[0]
-        pitch_lim = self.joints["Neck_2_Pitch"].get_limits()[0]
-        for _ in range(iterations):
-            T = self.robot.link_poses(q)[self.robot.camera.link]
-            d_cam = invert_T(T)[:3, :3] @ (point - T[:3, 3])
-            # camera x right = -yaw direction, y down = +pitch direction
-            q["Neck_1_Yaw"] = float(np.clip(q["Neck_1_Yaw"] - np.arctan2(d_cam[0], d_cam[2]), *yaw_lim))
-            q["Neck_2_Pitch"] = float(np.clip(q["Neck_2_Pitch"] + np.arctan2(d_cam[1], d_cam[2]), *pitch_lim))
-        head = {"Neck_1_Yaw": q["Neck_1_Yaw"], "Neck_2_Pitch": q["Neck_2_Pitch"]}
+    def look_at(self, point_world: np.ndarray) -> dict[str, float]:
+        """Drive the neck so the head camera looks at ``point_world``; returns the angles."""
+        head = head_look_at(
+            self.robot.link_poses,
+            self.qpos(),
+            point_world,
+            self.robot.camera.link,
+            tuple(self.joints["Neck_1_Yaw"].get_limits()[0]),
+            tuple(self.joints["Neck_2_Pitch"].get_limits()[0]),
+        )
         self.drive_to(head)
         return head
 
