@@ -3,6 +3,8 @@ description: 'ARMAR-DE-like five-finger hand (approximation, see robots/armar_de
   docs/hand_frame.md: origin palm centre on the palm surface, +z approach (palm normal), +y wrist -> middle
   finger, x = y cross z (right hand: thumb on +x).'
 units: metres, radians
+handedness: all values are for the right hand; the left hand is the mirror image in x (keypoints_left
+  lists its keypoints)
 frame:
   origin: palm centre on the inner palm surface
   approach_axis: [0.0, 0.0, 1.0]
@@ -72,6 +74,8 @@ closing_volume:
   note: box in the hand frame that must contain part of the object for a grasp to close on it
   min: [-0.045, -0.035, 0.0]
   max: [0.045, 0.06, 0.09]
+keypoints_note: 'P^k: fixed points of the open hand (both actuators 0) in the hand frame; fingertips and
+  finger middles on the pad side (z = 0), thumb points on its pad'
 keypoints:
   palm_centre: [0.0, 0.0, 0.0]
   wrist: [0.0, -0.1, -0.015]

@@ -230,6 +230,8 @@ def hand_yaml(h: HandSpec = HAND) -> dict:
         "Frame per docs/hand_frame.md: origin palm centre on the palm surface, +z approach (palm "
         "normal), +y wrist -> middle finger, x = y cross z (right hand: thumb on +x).",
         "units": "metres, radians",
+        "handedness": "all values are for the right hand; the left hand is the mirror image in x "
+        "(keypoints_left lists its keypoints)",
         "frame": {"origin": "palm centre on the inner palm surface", "approach_axis": [0.0, 0.0, 1.0], "finger_axis": [0.0, 1.0, 0.0]},
         "closing_axis": [0.0, 1.0, 0.0],
         "closing_note": "the thumb (at -y, near the wrist) and the four fingers (knuckles at +y) close "
@@ -281,6 +283,8 @@ def hand_yaml(h: HandSpec = HAND) -> dict:
             "min": [-0.045, -0.035, 0.0],
             "max": [0.045, 0.06, 0.09],
         },
+        "keypoints_note": "P^k: fixed points of the open hand (both actuators 0) in the hand frame; "
+        "fingertips and finger middles on the pad side (z = 0), thumb points on its pad",
         "keypoints": hand_keypoints("right", h),
         "keypoints_left": hand_keypoints("left", h),
     }

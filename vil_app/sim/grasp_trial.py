@@ -105,7 +105,7 @@ def _min_jerk(s: float) -> float:
 
 class GraspTrialWorld:
     """The floating hand and one object. The collision geometry (CoACD) is prepared once; each
-    trial runs in a freshly built scene (about 20 ms) because PhysX keeps contact and solver
+    trial runs in a freshly built scene (about 15 ms wall, 7 ms CPU) because PhysX keeps contact and solver
     caches across teleports, which made re-used scenes give slightly different results for the
     same trial: a fresh scene makes a trial a pure function of (object, pose, config, seed)."""
 
