@@ -32,11 +32,14 @@ class GraspConfig:
     """Bi-KVIL: hand motion relative to the object per frame (at 15 fps) below this."""
     move_thresh_m: float = 0.004
     """The source 'starts moving' once its centroid has left its rest position by this much."""
-    rest_motion_m: float = 0.002
-    """Per-frame source motion below this (and rotation below ``rest_motion_deg``) is rest."""
-    rest_motion_deg: float = 1.0
+    rest_dist_m: float = 0.006
+    """t_T: the source is at its final pose once within this distance (and ``rest_angle_deg``)."""
+    rest_angle_deg: float = 4.0
     icp_max_dist_m: float = 0.01
     icp_iterations: int = 40
+    max_correction_m: float = 0.02
+    max_correction_deg: float = 10.0
+    """The registration may correct the hand's motion by at most this much."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,17 +104,13 @@ def grasp_timing(
         t_g -= 1
     # the grasp is where the object begins to move with the hand: the last still frame before it
     t_g = max(t_g, t_move - 1)
-    # t_T: first frame of the final rest after the grasp
-    step = np.r_[0.0, np.linalg.norm(np.diff(pos, axis=0), axis=1)]
-    rot = np.r_[0.0, [rotation_angle_deg(src_T[i - 1, :3, :3], src_T[i, :3, :3]) for i in range(1, n)]]
-    still = (step < cfg.rest_motion_m) & (rot < cfg.rest_motion_deg)
-    t_T = n - 1
-    for t in range(n - 1, t_move, -1):
-        if not still[t]:
-            break
-        t_T = t - 1 if t - 1 > t_move else t
-    t_T = int(max(t_T, t_move + 1))
-    return int(t_g), min(t_T, n - 1)
+    # t_T: first frame from which the source stays at its final pose
+    end = n - 1
+    far = np.array([np.linalg.norm(pos[t] - pos[end]) > cfg.rest_dist_m
+                    or rotation_angle_deg(src_T[t, :3, :3], src_T[end, :3, :3]) > cfg.rest_angle_deg for t in range(n)])
+    moving_idx = np.nonzero(far[t_move:])[0]
+    t_T = t_move + int(moving_idx[-1]) + 1 if len(moving_idx) else t_move + 1
+    return int(t_g), int(min(max(t_T, t_move + 1), n - 1))
 
 
 def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.ndarray, cfg: GraspConfig) -> np.ndarray:
@@ -126,9 +125,11 @@ def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.nda
     crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
     r = reg.registration_icp(s, d, cfg.icp_max_dist_m, init, reg.TransformationEstimationPointToPoint(), crit)
     r = reg.registration_icp(s, d, cfg.icp_max_dist_m * 0.5, r.transformation, reg.TransformationEstimationPointToPoint(), crit)
-    if r.fitness < 0.3:
+    T = np.asarray(r.transformation).copy()
+    dT = invert_T(init) @ T
+    if r.fitness < 0.3 or np.linalg.norm(dT[:3, 3]) > cfg.max_correction_m or rotation_angle_deg(np.eye(3), dT[:3, :3]) > cfg.max_correction_deg:
         return init
-    return np.asarray(r.transformation).copy()
+    return T
 
 
 def object_frame(points_world: np.ndarray) -> np.ndarray:

@@ -47,9 +47,13 @@ class HandConfig:
     """Hand pixels must lie this far above the table plane."""
     min_pixels: int = 40
     """Fewer hand pixels than this: the hand counts as not visible in the frame."""
-    min_confidence: float = 0.35
+    min_confidence: float = 0.5
     """Below this confidence a frame's fit is not used (and tracking re-initialises)."""
+    model_mask_m: float = 0.006
+    """Pixels this close to the fitted hand surface are hand pixels too (not object)."""
     reinit_after_missing: int = 3
+    reinit_every: int = 4
+    """While tracking, a fresh initialisation is tried at most every this many frames."""
     """Frames without a usable fit after which the next fit starts fresh."""
     fit: FitConfig = field(default_factory=FitConfig)
 
@@ -137,7 +141,9 @@ class FitHandEstimator:
         self.fitter = HandFitter(side, hh.HandDimensions(), cfg.fit)
         self.prev: HandState | None = None
         self.prev2: HandState | None = None
+        self.prev_centroid: np.ndarray | None = None
         self.missing = 0
+        self.since_fresh = 0
 
     def _fresh(self, obs: FrameObservation, pts: np.ndarray, mask: np.ndarray, dist: np.ndarray, ob: object) -> HandState:
         fc = self.cfg.fit
@@ -163,24 +169,35 @@ class FitHandEstimator:
         pts = obs.points_world[valid_pts]
         dist = ndimage.distance_transform_edt(~mask)
         ob = self.fitter.observation(pts, mask, obs.depth, obs.K, obs.T_world_cam, dist)
+        centroid = pts.mean(0)
         if self.prev is not None:
-            init = _extrapolate(self.prev, self.prev2)
-            state = self.fitter.fit_rgbd([init], ob, self.cfg.fit.iterations, temporal=True)[0]
-            if _score(state) < self.cfg.min_confidence:
+            inits = [self.prev]
+            if self.prev2 is not None:
+                inits = [_extrapolate(self.prev, 0.7 * (self.prev.T_world_wrist[:3, 3] - self.prev2.T_world_wrist[:3, 3]))]
+            fc = self.cfg.fit
+            coarse = self.fitter.fit_rgbd(inits, ob, fc.coarse_iterations, temporal=True, rigid_only=True, scale=fc.coarse_scale)
+            fits = self.fitter.fit_rgbd(coarse, ob, fc.iterations, temporal=True)
+            state = max(fits, key=lambda s: (_score(s) - 0.02 * s.loss))
+            self.since_fresh += 1
+            if _score(state) < self.cfg.min_confidence and self.since_fresh >= self.cfg.reinit_every:
                 fresh = self._fresh(obs, pts, mask, dist, ob)
+                self.since_fresh = 0
                 if _score(fresh) > _score(state):
                     state = fresh
         else:
             state = self._fresh(obs, pts, mask, dist, ob)
+            self.since_fresh = 0
         conf = _score(state)
         if conf < self.cfg.min_confidence:
             self.missing += 1
             if self.missing >= self.cfg.reinit_after_missing:
                 self.prev = self.prev2 = None
+                self.prev_centroid = None
             return HandFrame(None, mask, conf, n_pix)
         self.missing = 0
         self.prev2, self.prev = self.prev, state
-        full = mask | _model_mask(self.fitter, state, obs, 0.012)
+        self.prev_centroid = centroid
+        full = mask | _model_mask(self.fitter, state, obs, self.cfg.model_mask_m)
         return HandFrame(state, full, conf, n_pix)
 
 
@@ -216,7 +233,7 @@ class KeypointsFileHandEstimator:
         state = self.fitter.fit_keypoints(init, kp)
         self.prev = state
         conf = float(np.exp(-state.loss / 0.01))
-        full = mask | _model_mask(self.fitter, state, obs, 0.012)
+        full = mask | _model_mask(self.fitter, state, obs, self.cfg.model_mask_m)
         return HandFrame(state, full, conf, int(mask.sum()))
 
 
@@ -226,13 +243,16 @@ def _score(s: HandState) -> float:
     return float(np.clip(s.inlier_fraction, 0, 1) * np.clip(s.silhouette_fraction, 0, 1))
 
 
-def _extrapolate(prev: HandState, prev2: HandState | None) -> HandState:
-    """Warm start: the previous state moved on by half the last frame-to-frame translation."""
-    if prev2 is None:
+def _extrapolate(prev: HandState, shift: np.ndarray | None) -> HandState:
+    """Warm start: the previous state moved by ``shift`` (clipped to 5 cm)."""
+    if shift is None:
         return prev
+    n = np.linalg.norm(shift)
+    if n > 0.05:
+        shift = shift * 0.05 / n
     T = prev.T_world_wrist.copy()
-    T[:3, 3] = T[:3, 3] + 0.5 * (prev.T_world_wrist[:3, 3] - prev2.T_world_wrist[:3, 3])
-    return HandState(T, prev.joints.copy(), prev.forearm_angles.copy(), prev.keypoints)
+    T[:3, 3] = T[:3, 3] + shift
+    return HandState(T, prev.joints.copy(), prev.forearm_angles.copy(), prev.keypoints + shift)
 
 
 def arm_axis(mask: np.ndarray, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:

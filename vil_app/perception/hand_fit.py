@@ -44,12 +44,12 @@ class FitConfig:
     """Levenberg-Marquardt iterations per frame when tracking (warm start)."""
     init_iterations: int = 14
     """Iterations of a fresh initialisation (all candidates in one batch)."""
-    init_rolls: int = 12
+    init_rolls: int = 8
     """Rolls about the arm axis tried when (re-)initialising (times two arm directions); each is
     first fitted as a rigid hand on ``init_points`` points, the best ``init_keep`` in full."""
     init_points: int = 100
     init_keep: int = 3
-    max_points: int = 250
+    max_points: int = 180
     """Observed hand points used per frame (evenly subsampled)."""
     data_scale_m: float = 0.006
     """Scale of the robust (Cauchy) loss on point-to-surface distances."""
@@ -66,6 +66,12 @@ class FitConfig:
     joint_prior_rad: float = 1.5
     """Pull of each joint towards a relaxed open hand (std, radians)."""
     forearm_limit_rad: float = 1.0
+    thumb_down_limit: float = 0.75
+    """The thumb-side axis may point down (world -z) by at most this cosine before it costs."""
+    w_thumb_down: float = 3.0
+    coarse_scale: float = 4.0
+    """Tracking first aligns the rigid hand with the robust scales times this (wide basin)."""
+    coarse_iterations: int = 3
     inlier_m: float = 0.01
     """Points closer than this to the fitted surface count as explained (confidence)."""
     threads: int = 1
@@ -257,18 +263,22 @@ class HandFitter:
         return inside & ~occluded
 
     def _residuals_rgbd(self, obs: _Obs, R0: torch.Tensor, th: torch.Tensor, vis: torch.Tensor,
-                        prior: torch.Tensor | None) -> torch.Tensor:
+                        prior: torch.Tensor | None, scale: float = 1.0) -> torch.Tensor:
         cfg = self.cfg
         R, t, kp, fdir = self._model(R0, th)
-        d = self.sdf(obs.P, R, t, kp, fdir) / cfg.data_scale_m
+        d = self.sdf(obs.P, R, t, kp, fdir) / (cfg.data_scale_m * scale)
         r_data = torch.sign(d) * torch.sqrt(torch.log1p(d * d)) / np.sqrt(obs.P.shape[0])
         u, v, z = self._project(obs, self._surface_samples(R, t, kp, fdir, obs.cam))
         H, W = obs.mask.shape
         dpx = _bilinear(obs.D, u.clamp(0, W - 1), v.clamp(0, H - 1))
-        dm = dpx * z / obs.K.fx / cfg.silhouette_scale_m
+        dm = dpx * z / obs.K.fx / (cfg.silhouette_scale_m * scale)
         nvis = vis.sum(-1, keepdim=True).clamp_min(1).to(self.dt)
         r_sil = vis.to(self.dt) * torch.sqrt(torch.log1p(dm * dm)) * np.sqrt(cfg.w_silhouette) / torch.sqrt(nvis)
-        return torch.cat([r_data, r_sil, self._residuals_prior(th, prior)], -1)
+        # forearm rotation range: a right hand's thumb side (+x; -x for a left hand) does not point
+        # (nearly) straight down (beyond pronation); breaks the palm-front/back ambiguity
+        xs = R[:, :, 0] * self.mirror[0]
+        r_pro = torch.relu(-xs[:, 2:3] - cfg.thumb_down_limit) * cfg.w_thumb_down
+        return torch.cat([r_data, r_sil, r_pro, self._residuals_prior(th, prior)], -1)
 
     def _residuals_prior(self, th: torch.Tensor, prior: torch.Tensor | None) -> torch.Tensor:
         cfg = self.cfg
@@ -352,7 +362,7 @@ class HandFitter:
         )
 
     def fit_rgbd(self, inits: list[HandState], obs: _Obs, iterations: int, temporal: bool,
-                 rigid_only: bool = False) -> list[HandState]:
+                 rigid_only: bool = False, scale: float = 1.0) -> list[HandState]:
         """Refine each start in ``inits`` (batched) to the observation; with ``temporal`` the
         starts are also priors (tracking); ``rigid_only`` moves only the wrist pose and forearm."""
         with torch_threads(self.cfg.threads), torch.no_grad():
@@ -365,20 +375,23 @@ class HandFitter:
             def residuals(Rr: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
                 reps = len(tt) // C
                 pr = None if priors is None else priors.repeat_interleave(reps, 0)
-                return self._residuals_rgbd(obs, Rr, tt, vis.repeat_interleave(reps, 0), pr)
+                return self._residuals_rgbd(obs, Rr, tt, vis.repeat_interleave(reps, 0), pr, scale)
 
             active = np.r_[0:6, 26:28] if rigid_only else None
             th, cost = self._lm(R0, th, residuals, iterations, active)
             R, t, kp, fdir = self._model(R0, th)
             d = self.sdf(obs.P, R, t, kp, fdir)
-            inl = (d.abs() < self.cfg.inlier_m).to(self.dt).mean(-1)
             vis2 = self._visibility(obs, R0, th)
             u, v, _ = self._project(obs, self._surface_samples(R, t, kp, fdir, obs.cam))
             H, W = obs.mask.shape
             uu = u.round().long().clamp(0, W - 1)
             vv = v.round().long().clamp(0, H - 1)
             on = obs.D[vv, uu] < 1.5
-            sil = (on & vis2).sum(-1).to(self.dt) / vis2.sum(-1).clamp_min(1).to(self.dt)
+            n_hand = 45 + self.palm_sil.shape[0]  # bone and palm samples; the forearm's come last
+            vh = vis2[:, :n_hand]
+            sil = (on[:, :n_hand] & vh).sum(-1).to(self.dt) / vh.sum(-1).clamp_min(1).to(self.dt)
+            near = d[:, :].abs() < self.cfg.inlier_m
+            inl = near.to(self.dt).mean(-1)
             out = []
             for i in range(C):
                 T = np.eye(4)

@@ -55,6 +55,15 @@ class ObjectsConfig:
     model_max_points: int = 6000
     follow_hand_dist_m: float = 0.06
     """An object closer than this to the fitted hand also tries the 'moves with the hand' guess."""
+    held_icp_max_m: float = 0.02
+    held_icp_max_deg: float = 10.0
+    """While held, ICP may correct the hand's motion by at most this much (else the hand's
+    motion is used as it is)."""
+    stay_margin: float = 0.1
+    """A registration must explain this share more points than 'the object did not move'
+    before the object is moved (partial views under occlusion make ICP slide)."""
+    footprint_min_height_m: float = -0.004
+    """Low points (e.g. a container's floor) inside a resting object's footprint belong to it."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,6 +134,18 @@ def _voxel(points: np.ndarray, size: float, max_points: int) -> np.ndarray:
     return p
 
 
+def _footprint(points: np.ndarray, table) -> np.ndarray | None:
+    """Convex outline (CCW, table frame x-y) of an object's points projected on the table."""
+    from scipy.spatial import ConvexHull
+
+    T = table.T_world_table
+    xy = (points - T[:3, 3]) @ T[:3, :2]
+    try:
+        return xy[ConvexHull(xy).vertices]
+    except Exception:  # degenerate (collinear) outline
+        return None
+
+
 def _fill_edges(mask: np.ndarray, depth_valid: np.ndarray, claimed: np.ndarray) -> np.ndarray:
     """Grow a mask into adjacent pixels without depth (the sensor drops object edge pixels)."""
     from scipy import ndimage
@@ -145,6 +166,7 @@ class _Obj:
     n_vis: list[int]
     seen: list[np.ndarray]
     held: bool = False
+    footprint: np.ndarray | None = None
 
 
 class _TrackerBase:
@@ -181,34 +203,7 @@ class _TrackerBase:
         claimed = np.zeros(free.shape, bool)
         results = []
         for ob in self.objs:
-            guesses = [ob.T]
-            if palm is not None and self.prev_palm is not None:
-                pts_now = apply_T(ob.T, ob.model[:: max(1, len(ob.model) // 300)])
-                d_hand = np.linalg.norm(pts_now[:, None] - hand.state.keypoints[None], axis=-1).min()
-                if d_hand < cfg.follow_hand_dist_m:
-                    guesses.append(palm @ np.linalg.inv(self.prev_palm) @ ob.T)
-            best = None
-            for gi, g in enumerate(guesses):
-                pred = apply_T(g, ob.model)
-                lo, hi = pred.min(0) - cfg.crop_margin_m, pred.max(0) + cfg.crop_margin_m
-                sel = np.all((Q >= lo) & (Q <= hi), axis=1)
-                if sel.sum() < 10:
-                    continue
-                T, fit, rmse = _icp(ob.model, Q[sel], g, cfg)
-                # fitness relative to the part of the model that can be seen: use matched observed points
-                reg = apply_T(T, ob.model)
-                d_obs = _nearest(Q[sel], reg)
-                n_match = int((d_obs < cfg.assign_dist_m).sum())
-                score = n_match - 2000.0 * rmse
-                if best is None or score > best[0]:
-                    best = (score, T, fit, n_match, gi)
-            if best is None or best[3] < cfg.min_object_points // 2:
-                # not seen well enough (occluded): keep doing what it did, staying or moving with the hand
-                T_new, fit = (guesses[1] if ob.held and len(guesses) > 1 else ob.T), 0.0
-            else:
-                _, T_new, fit, _, gi = best
-                step = np.linalg.norm(T_new[:3, 3] - ob.T[:3, 3])
-                ob.held = gi == 1 and step > 0.002
+            T_new, fit = self._decide(ob, Q, hand, palm)
             results.append((ob, T_new, fit))
         # assign observed points to the nearest registered model
         dists = []
@@ -233,9 +228,92 @@ class _TrackerBase:
                 far = _nearest(new, ob.model) > cfg.model_voxel_m * 1.5
                 if far.any():
                     ob.model = _voxel(np.concatenate([ob.model, new[far]]), cfg.model_voxel_m, cfg.model_max_points)
+        hand_px = hand.mask
+        for ob in self.objs:
+            if ob.footprint is not None and np.linalg.norm(ob.T[:3, 3]) < 0.005:
+                ob.masks[-1] |= self._footprint_pixels(obs, ob, valid & ~claimed & ~hand_px)
+            claimed |= ob.masks[-1]
         for ob in self.objs:
             ob.masks[-1] = _fill_edges(ob.masks[-1], valid, claimed & ~ob.masks[-1])
         self.prev_palm = palm if palm is not None else self.prev_palm
+
+    def _matches(self, ob: "_Obj", Q: np.ndarray, T: np.ndarray) -> tuple[int, np.ndarray]:
+        """Observed points within the assignment distance of the model at ``T`` (and the crop)."""
+        cfg = self.cfg
+        pred = apply_T(T, ob.model)
+        lo, hi = pred.min(0) - cfg.crop_margin_m, pred.max(0) + cfg.crop_margin_m
+        sel = np.all((Q >= lo) & (Q <= hi), axis=1)
+        if sel.sum() == 0:
+            return 0, sel
+        return int((_nearest(Q[sel], pred) < cfg.assign_dist_m).sum()), sel
+
+    def _decide(self, ob: "_Obj", Q: np.ndarray, hand: HandFrame, palm: np.ndarray | None) -> tuple[np.ndarray, float]:
+        """The object's pose in this frame: stay, move with the hand (ICP-refined near the hand's
+        motion) or, when free, wherever ICP takes it; with hysteresis between staying and held."""
+        cfg = self.cfg
+        n_stay, sel_stay = self._matches(ob, Q, ob.T)
+        hand_guess = None
+        if palm is not None and self.prev_palm is not None and hand.state is not None:
+            pts_now = apply_T(ob.T, ob.model[:: max(1, len(ob.model) // 300)])
+            d_hand = np.linalg.norm(pts_now[:, None] - hand.state.keypoints[None], axis=-1).min()
+            if d_hand < cfg.follow_hand_dist_m or ob.held:
+                hand_guess = palm @ np.linalg.inv(self.prev_palm) @ ob.T
+        cands: list[tuple[int, np.ndarray, float, str]] = []
+        if hand_guess is not None:
+            n_g, sel = self._matches(ob, Q, hand_guess)
+            T_h, fit_h = hand_guess, 0.0
+            if sel.sum() >= 10:
+                T_i, fit_i, _ = _icp(ob.model, Q[sel], hand_guess, cfg)
+                dT = np.linalg.inv(hand_guess) @ T_i
+                ang = np.degrees(np.arccos(np.clip((np.trace(dT[:3, :3]) - 1) / 2, -1, 1)))
+                if np.linalg.norm(dT[:3, 3]) < cfg.held_icp_max_m and ang < cfg.held_icp_max_deg:
+                    T_h, fit_h = T_i, fit_i
+            n_h, _ = self._matches(ob, Q, T_h)
+            cands.append((n_h, T_h, fit_h, "hand"))
+        if not ob.held and sel_stay.sum() >= 10:
+            T_f, fit_f, _ = _icp(ob.model, Q[sel_stay], ob.T, cfg)
+            n_f, _ = self._matches(ob, Q, T_f)
+            cands.append((n_f, T_f, fit_f, "free"))
+        fit_stay = n_stay / max(1, len(ob.model))
+        best = max(cands, key=lambda c: c[0]) if cands else None
+        few = cfg.min_object_points // 2
+        if ob.held:
+            hand_c = next((c for c in cands if c[3] == "hand"), None)
+            if hand_c is None:
+                return ob.T, 0.0
+            if n_stay >= few and n_stay > hand_c[0] * (1 + cfg.stay_margin) + 5:
+                ob.held = False  # let go: the object stays while the hand leaves
+                return ob.T, fit_stay
+            return hand_c[1], hand_c[2]
+        if best is None or best[0] < few or best[0] <= n_stay * (1 + cfg.stay_margin) + 5:
+            return ob.T, fit_stay
+        step = np.linalg.norm(best[1][:3, 3] - ob.T[:3, 3])
+        if best[3] == "hand" and step > 0.002:
+            ob.held = True
+        return best[1], best[2]
+
+    def _footprint_pixels(self, obs: FrameObservation, ob: "_Obj", allowed: np.ndarray) -> np.ndarray:
+        """Pixels low over the table inside the object's resting footprint (a container's floor)."""
+        from vil_app.perception.scene import _inside_convex
+
+        out = np.zeros(allowed.shape, bool)
+        v, u = np.nonzero(allowed)
+        if len(v) == 0:
+            return out
+        P = obs.points_world[v, u]
+        T_t = obs.table.T_world_table
+        xy = (P - T_t[:3, 3]) @ T_t[:3, :2]
+        lo, hi = ob.footprint.min(0), ob.footprint.max(0)
+        box = np.all((xy >= lo) & (xy <= hi), axis=1)
+        h = obs.table.height(P[box])
+        cand = (h > self.cfg.footprint_min_height_m) & (h < obs.table.cfg.workspace_min_height_m + 0.01)
+        if not cand.any():
+            return out
+        bidx = np.nonzero(box)[0][cand]
+        inside = _inside_convex(xy[bidx], ob.footprint, -0.004)
+        idx = bidx[inside]
+        out[v[idx], u[idx]] = True
+        return out
 
     def _pad_pending(self) -> None:
         """Frames before the objects were found get the first poses and empty masks."""
@@ -282,7 +360,7 @@ class GeometricSegmenter(_TrackerBase):
                 for k, (idx, pts) in enumerate(clusters):
                     col = np.median(obs.rgb.reshape(-1, 3)[idx], axis=0)
                     self.objs.append(_Obj(f"object_{k}", _voxel(pts, cfg.model_voxel_m, cfg.model_max_points), np.eye(4),
-                                          col, [], [], [], [], []))
+                                          col, [], [], [], [], [], footprint=_footprint(pts, obs.table)))
                 self._pad_pending()
             else:
                 self.pending.append((obs.index, obs.depth.shape))

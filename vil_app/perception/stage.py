@@ -96,7 +96,7 @@ def perceive(demo: Demo, cfg: PerceptionConfig | None = None, rec: Any = None) -
     if n < 4:
         raise VilError(f"demo {demo.path} has {n} frames; perception needs at least 4", stage="perception")
     check_depth(demo, cfg)
-    pooled = np.concatenate([pointmap_world(demo.depth(i), K, T_wc).reshape(-1, 3) for i in range(min(cfg.table_frames, n))])
+    pooled = np.concatenate([pointmap_world(demo.depth(i), K, T_wc)[::2, ::2].reshape(-1, 3) for i in range(min(cfg.table_frames, n))])
     table = estimate_table(pooled, cfg.table, where=f" in frames 0-{min(cfg.table_frames, n) - 1}")
     samples = []
     for i in np.unique(np.linspace(0, n - 1, cfg.skin_calibration_frames).astype(int)):
@@ -156,7 +156,8 @@ def perceive(demo: Demo, cfg: PerceptionConfig | None = None, rec: Any = None) -
 
     src_tg, src_tT = cloud(src, t_g), cloud(src, t_T)
     tgt_tg, tgt_tT = cloud(tgt, t_g), cloud(tgt, t_T)
-    motion_track = src.T_world_obj[t_T] @ invert_T(src.T_world_obj[t_g])
+    # the object is rigid in the hand from t_g to t_T: the hand's motion is the registration's start
+    motion_track = palm[t_T] @ invert_T(palm[t_g])
     T_ws, T_wt, T_sp, motion, T_ts = grasp_poses(t_g, t_T, palm, src_tg, src_tT, src.seen_points[t_T], tgt_tT,
                                                  motion_track, cfg.grasp)
     # the source frame through the video (its tracked motion applied to the frame at t_g)
