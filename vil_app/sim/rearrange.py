@@ -28,6 +28,7 @@ from vil_app.sim.hand import FloatingHand
 from vil_app.sim.scene import (
     PhysicsConfig,
     T_from_pose,
+    add_ground,
     add_mesh_actor,
     add_table,
     make_scene,
@@ -186,6 +187,14 @@ class RearrangeTrialConfig:
     hold_time: float = 0.5  # pour: s at the goal
     release_rest_time: float = 1.0  # place: s of rest after releasing
     retreat: float = 0.1  # m back along -approach after releasing
+    preshape_fingers: float = 0.0  # hand pre-shape before closing on the source (as in grasp trials)
+    preshape_thumb: float = 0.35
+    held_tolerance: float = 0.05  # m: the source moved less than this in the hand while carried
+    settle_before_release: float = 0.5  # place: s at the goal before opening (lets a swing die out)
+    release_time: float = 0.6  # place: s to open the hand
+    place_max_descent: float = 0.03  # place: m below the goal the guarded descent may go
+    place_descent_time: float = 0.5  # s for that full descent
+    place_press: float = 0.01  # m further down after the first contact (sets a tilted source flat)
     check: RearrangeCheckConfig = field(default_factory=RearrangeCheckConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
@@ -199,6 +208,14 @@ class RearrangeTrialResult:
     T_world_target: np.ndarray
     check: CheckResult | None
     wall_time: float
+
+
+def _touching(scene: object, a: str, b: str) -> bool:
+    for c in scene.get_contacts():  # type: ignore[attr-defined]
+        names = {body.entity.name for body in c.bodies}
+        if names == {a, b} and any(p.separation < 1e-3 for p in c.points):
+            return True
+    return False
 
 
 def _slerp_T(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
@@ -229,6 +246,7 @@ def run_rearrange_trial(
     dt = scene.get_timestep()
     T_wt = np.asarray(T_world_target, dtype=np.float64)
     add_table(scene, (float(T_wt[0, 3]), float(T_wt[1, 3])), (0.8, 1.2, cfg.table_height), cfg.physics)
+    add_ground(scene, cfg.physics)
     tgt = add_mesh_actor(scene, target.mesh, "target", T_wt, cfg.physics)
     T_ws0 = make_T(t=T_wt[:3, 3] + np.asarray(cfg.start_offset))
     src = add_mesh_actor(scene, source.mesh, "source", T_ws0, cfg.physics)
@@ -244,7 +262,8 @@ def run_rearrange_trial(
     hand.T_world_ref = T_ref
     off0 = hand.offset_for(T_wh0)
     hand.reset(T_ref, off0)
-    hand.fingers.set(0.0, 0.35)
+    hand.fingers.set(cfg.preshape_fingers, cfg.preshape_thumb)
+    hand.articulation.set_qpos(hand.preshape_qpos(off0, cfg.preshape_fingers, cfg.preshape_thumb))
 
     def steps(n: int) -> None:
         for _ in range(n):
@@ -254,12 +273,16 @@ def run_rearrange_trial(
     n = int(0.5 / dt)
     for i in range(n):
         s = (i + 1) / n
-        hand.fingers.set(s, 0.35 + 0.65 * s)
+        hand.fingers.set(
+            cfg.preshape_fingers + (1.0 - cfg.preshape_fingers) * s,
+            cfg.preshape_thumb + (1.0 - cfg.preshape_thumb) * s,
+        )
         steps(1)
-    steps(int(0.15 / dt))
+    steps(round(0.15 / dt))
     src_body.set_disable_gravity(False)
     src_body.wake_up()
-    steps(int(0.2 / dt))
+    steps(round(0.2 / dt))
+    T_palm_src_grasped = invert_T(hand.T_world_palm()) @ T_from_pose(src.pose)
 
     def move(T_a: np.ndarray, T_b: np.ndarray, seconds: float) -> None:
         k = max(1, round(seconds / dt))
@@ -277,15 +300,33 @@ def run_rearrange_trial(
     move(T_up, T_via, cfg.move_time)
     move(T_via, T_wh_goal, cfg.move_time * 0.6)
     T_palm_src = invert_T(hand.T_world_palm()) @ T_from_pose(src.pose)
-    held = bool(np.linalg.norm(T_palm_src[:3, 3] - invert_T(np.asarray(T_src_hand))[:3, 3]) < 0.03)
+    held = bool(np.linalg.norm(T_palm_src[:3, 3] - T_palm_src_grasped[:3, 3]) < cfg.held_tolerance)
     if task_kind == "pour":
         steps(int(cfg.hold_time / dt))
         res = check_pour(source, target, T_from_pose(src.pose), T_from_pose(tgt.pose), cfg.check)
     else:
-        n = int(0.4 / dt)
+        # guarded descent: keep lowering (at most place_max_descent) until the source touches the
+        # container, then press place_press further, so that a source that tilted in the hand is
+        # set down flat on its base instead of being dropped on an edge
+        k = round(cfg.place_descent_time / dt)
+        depth, touched_at = 0.0, None
+        for i in range(k):
+            if touched_at is None and _touching(scene, "source", "target"):
+                touched_at = depth
+            if touched_at is not None and depth >= touched_at + cfg.place_press:
+                break
+            depth = cfg.place_max_descent * (i + 1) / k
+            T_down = T_wh_goal.copy()
+            T_down[2, 3] -= depth
+            hand.set_float_target(hand.offset_for(T_down))
+            steps(1)
+        T_wh_goal = T_wh_goal.copy()
+        T_wh_goal[2, 3] -= depth
+        steps(round(cfg.settle_before_release / dt))
+        n = round(cfg.release_time / dt)
         for i in range(n):
             s = (i + 1) / n
-            hand.fingers.set(1.0 - s, 1.0 - 0.65 * s)
+            hand.fingers.set(1.0 - s, cfg.preshape_thumb + (1.0 - cfg.preshape_thumb) * (1.0 - s))
             steps(1)
         T_back = T_wh_goal @ make_T(t=[0.0, 0.0, -cfg.retreat])
         move(T_wh_goal, T_back, 0.5)
@@ -296,3 +337,13 @@ def run_rearrange_trial(
         res = check_place(source, target, T_from_pose(src.pose), T_from_pose(tgt.pose), np.array(traj[-int(1.0 / dt):]), cfg.check)
     reason = res.reason if held else f"dropped_in_transport:{res.reason}"
     return RearrangeTrialResult(res.success and held, reason if not res.success or not held else "success", held, T_from_pose(src.pose), T_from_pose(tgt.pose), res, time.perf_counter() - t_wall)
+
+
+def pour_goal(source: ObjectInstance, target: ObjectInstance, tilt_rotvec: np.ndarray, height: float = 0.05) -> np.ndarray:
+    """``T_target_source``: the source rotated by ``tilt_rotvec`` with its opening centre on the
+    target's axis, ``height`` above the target's rim."""
+    from vil_app.geometry.se3 import rotvec_to_matrix
+
+    R = rotvec_to_matrix(np.asarray(tilt_rotvec, dtype=np.float64))
+    top = np.array([0.0, 0.0, float(target.mesh.bounds[1, 2]) + height])
+    return make_T(R, top - R @ opening_centre(source))

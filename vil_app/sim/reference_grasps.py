@@ -1,7 +1,7 @@
-"""Hand-designed reference grasps on mugs (for the grasp-label benchmark and tests).
+"""Hand-designed reference grasps on mugs and bottles (for benchmarks and tests).
 
-They are built from the mug's keypoints and parameters (canonical frame: +z up, handle towards
-+x), in the hand frame of docs/hand_frame.md, for the right ARMAR-DE hand.
+They are built from the objects' keypoints (canonical frame: +z up; mug handle towards +x), in
+the hand frame of docs/hand_frame.md, for the right ARMAR-DE hand.
 """
 
 from __future__ import annotations
@@ -47,3 +47,21 @@ def offset_grasp(T_obj_hand: np.ndarray, offset_hand: np.ndarray) -> np.ndarray:
 def rotated_about_approach(T_obj_hand: np.ndarray, angle_deg: float) -> np.ndarray:
     """The same grasp rotated about its approach axis (hand z) through the palm centre."""
     return T_obj_hand @ make_T(rotvec_to_matrix(np.array([0.0, 0.0, np.radians(angle_deg)])))
+
+
+def bottle_neck_grasp(bottle: ObjectInstance) -> np.ndarray:
+    """``T_obj_hand`` of a side grasp on the bottle neck (approach along +x, hand x down): the
+    neck axis at hand (., 0.02, 0.035), the middle of a simulated offset scan."""
+    side = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    z = float(bottle.keypoints["neck_centre"][2])
+    return make_T(side, [0.0, 0.0, z]) @ np.linalg.inv(make_T(t=[0.0, 0.02, 0.035]))
+
+
+def bottle_body_grasp(bottle: ObjectInstance) -> np.ndarray:
+    """``T_obj_hand`` of a side power grasp on the bottle body at 40 % of its height (hand.yaml
+    grasp centre for the body width)."""
+    side = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    h = float(bottle.mesh.bounds[1, 2])
+    width = 2.0 * float(bottle.keypoints["body_side"][0])
+    y = float(np.interp(width, [0.02, 0.04, 0.06, 0.08, 0.094], [0.01, 0.015, 0.02, 0.025, 0.03]))
+    return make_T(side, [0.0, 0.0, 0.4 * h]) @ np.linalg.inv(make_T(t=[0.0, y, width / 2 + 0.01]))
