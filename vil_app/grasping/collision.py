@@ -103,12 +103,14 @@ class HandCollisionChecker:
         """(N,) bool: the open hand overlaps the object by more than the tolerance."""
         return self.penetration(T_obj_hand) > self.cfg.tolerance
 
-    def approach_collides(self, T_obj_hand: np.ndarray, pregrasp_distance: float, steps: int) -> np.ndarray:
+    def approach_collides(self, T_obj_hand: np.ndarray, pregrasp_distance: float, steps: int = 0) -> np.ndarray:
         """(N,) bool: collision at the grasp pose or on the straight approach from the pre-grasp
-        pose ``pregrasp_distance`` back along the hand's -z."""
+        pose ``pregrasp_distance`` back along the hand's -z, checked at ``steps`` + 1 poses (at
+        least one every half smallest sphere radius, so no thin wall slips between two checks)."""
         T = np.asarray(T_obj_hand, dtype=np.float64)
+        n = max(int(steps), int(np.ceil(pregrasp_distance / (0.5 * float(self.radii.min())))), 1)
         hit = np.zeros(T.shape[0], dtype=bool)
-        for f in np.linspace(0.0, 1.0, max(steps, 1) + 1):
+        for f in np.linspace(0.0, 1.0, n + 1):
             live = np.nonzero(~hit)[0]
             if live.size == 0:
                 break
