@@ -58,3 +58,7 @@ def test_robot_hand_grasps_and_lifts_cylinder() -> None:
     R = np.column_stack([[0, 0, -1.0], [0, 1.0, 0], [1.0, 0, 0]])
     T_obj_hand = make_T(R, [0.0, 0.0, 0.08]) @ np.linalg.inv(make_T(t=[0.0, 0.02, 0.04]))
     assert sim.grasp("right", "cyl", T_obj_hand)
+    assert sim.holds("right", "cyl")
+    sim.release("right")
+    sim.settle(0.5)
+    assert not sim.holds("right", "cyl")

@@ -143,6 +143,27 @@ def run(out_dir: Path, quick: bool = False, seed: int = 0, trials: int = 20) -> 
         results["labels_correct"] = int(sum(v["expected"] == v["success"] for v in labels.values()))
         results["labels_total"] = len(labels)
 
+    # -- rearrangement: the four tasks with hand-designed grasps and goals --------------------------
+    if not quick:
+        from vil_app.sim.rearrange import pour_goal, run_rearrange_trial
+        from vil_app.sim.reference_grasps import bottle_body_grasp, bottle_neck_grasp
+
+        bowl, container = get_category("bowl").canonical(), get_category("container").canonical()
+        bottle = get_category("bottle").canonical()
+        T_wt = make_T(t=[0.6, 0.0, 0.75])
+        tasks = [
+            ("mug rim -> container (place)", "place", obj, container, mug_rim_grasp(obj), make_T(t=[0, 0, 0.008])),
+            ("mug handle -> bowl (pour)", "pour", obj, bowl, mug_handle_grasp(obj), pour_goal(obj, bowl, [0, -np.radians(120), 0])),
+            ("bottle neck -> container (place)", "place", bottle, container, bottle_neck_grasp(bottle), make_T(t=[0, 0, 0.008])),
+            ("bottle body -> bowl (pour)", "pour", bottle, bowl, bottle_body_grasp(bottle), pour_goal(bottle, bowl, [np.radians(120), 0, 0])),
+        ]
+        rearr = {}
+        for name, kind, src, tgt, T_sh, goal in tasks:
+            r = run_rearrange_trial(kind, src, tgt, T_sh, T_wt, goal, seed=seed)
+            rearr[name] = {"success": r.success, "reason": r.reason, "wall_s": r.wall_time}
+            rows.append((f"rearrange: {name}", f"{'success' if r.success else 'fail'} ({r.reason}), {r.wall_time:.1f} s", "success"))
+        results["rearrange"] = rearr
+
     # -- IK -----------------------------------------------------------------------------------
     arm = ArmKinematics("right")
     grid = table_grasp_grid(quick)

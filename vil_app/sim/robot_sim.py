@@ -257,6 +257,29 @@ class RobotSim:
         return render_rgbd(self.scene_objects(), K, self.T_world_camera(), renderer=self.renderer)
 
     # ---- grasping with the robot's own hand ------------------------------------------------
+    def grasp_at(
+        self,
+        side: str,
+        T_world_grasp: np.ndarray,
+        pregrasp_offset: float = 0.1,
+        lift: float = 0.15,
+        preshape_thumb: float = 0.35,
+    ) -> None:
+        """Above -> pre-grasp -> approach -> close -> lift, for a grasp pose in the world frame
+        (e.g. estimated from perception). VilError if a waypoint is out of reach."""
+        T_grasp = np.asarray(T_world_grasp, dtype=np.float64)
+        T_pre = T_grasp @ make_T(t=[0.0, 0.0, -pregrasp_offset])
+        T_above = T_pre.copy()
+        T_above[2, 3] += 0.15  # no collision-aware planner: come from above the objects
+        T_lift = T_grasp.copy()
+        T_lift[2, 3] += lift
+        self.set_hand(side, 0.0, preshape_thumb, 0.3)
+        self.execute_hand_poses(side, [T_above, T_pre], [1.5, 1.0])
+        self.execute_hand_poses(side, [T_grasp], [1.0])
+        self.set_hand(side, 1.0, 1.0, 0.6)
+        self.execute_hand_poses(side, [T_lift], [1.2])
+        self.settle(0.3)
+
     def grasp(
         self,
         side: str,
@@ -266,20 +289,29 @@ class RobotSim:
         lift: float = 0.15,
         preshape_thumb: float = 0.35,
     ) -> bool:
-        """Pre-grasp -> approach -> close -> lift with the robot's arm; True if the object is
-        lifted with the hand (its height follows the palm)."""
-        T_world_obj = self.object_pose(object_name)
-        T_grasp = T_world_obj @ np.asarray(T_obj_hand, dtype=np.float64)
-        T_pre = T_grasp @ make_T(t=[0.0, 0.0, -pregrasp_offset])
-        T_lift = T_grasp.copy()
-        T_lift[2, 3] += lift
-        T_above = T_pre.copy()
-        T_above[2, 3] += 0.15  # no collision-aware planner: come from above the objects
-        self.set_hand(side, 0.0, preshape_thumb, 0.3)
-        self.execute_hand_poses(side, [T_above, T_pre], [1.5, 1.0])
-        self.execute_hand_poses(side, [T_grasp], [1.0])
-        self.set_hand(side, 1.0, 1.0, 0.6)
+        """``grasp_at`` the object's current pose composed with ``T_obj_hand``; True if the object
+        was lifted with the hand."""
+        T_grasp = self.object_pose(object_name) @ np.asarray(T_obj_hand, dtype=np.float64)
         z0 = self.object_pose(object_name)[2, 3]
-        self.execute_hand_poses(side, [T_lift], [1.2])
-        self.settle(0.3)
+        self.grasp_at(side, T_grasp, pregrasp_offset, lift, preshape_thumb)
         return bool(self.object_pose(object_name)[2, 3] - z0 > 0.7 * lift)
+
+    def release(self, side: str, retreat: float = 0.1, seconds: float = 0.6) -> None:
+        """Open the hand, then move it back along its approach axis."""
+        self.set_hand(side, 0.0, 0.0, seconds)
+        T = self.link_pose(self.robot.palm_links[side]) @ make_T(t=[0.0, 0.0, -retreat])
+        self.execute_hand_poses(side, [T], [0.8])
+
+    def holds(self, side: str, object_name: str, max_distance: float = 0.12) -> bool:
+        """Whether the object is near the palm and touches the hand."""
+        palm = self.link_pose(self.robot.palm_links[side])
+        obj, entity = self.objects[object_name]
+        centre = self.object_pose(object_name) @ np.append(np.asarray(obj.mesh.centroid), 1.0)
+        if np.linalg.norm(centre[:3] - palm[:3, 3]) > max_distance:
+            return False
+        prefix = "HandR_" if side == "right" else "HandL_"
+        for c in self.scene.get_contacts():
+            names = [b.entity.name for b in c.bodies]
+            if object_name in names and any(n.startswith(prefix) or n == self.robot.palm_links[side] for n in names):
+                return True
+        return False
