@@ -21,7 +21,8 @@ def _cylinder() -> ObjectInstance:
 
 def test_head_camera_sees_table_and_object() -> None:
     sim = RobotSim()
-    sim.add_object(_cylinder(), make_T(t=[0.6, -0.1, 0.75]), "cyl")
+    sim.add_object_on_table(_cylinder(), 0.6, -0.1, 0.3, "cyl")
+    assert abs(sim.object_pose("cyl")[2, 3] - sim.table_top) < 0.002
     head = sim.look_at(np.array([0.6, -0.1, 0.8]))
     sim.settle(0.5)
     T_cam = sim.T_world_camera()

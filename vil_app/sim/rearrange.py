@@ -200,6 +200,17 @@ class RearrangeTrialConfig:
 
 
 @dataclass(frozen=True)
+class RearrangeTrace:
+    """Poses sampled during a rearrangement trial, for Rerun (``sim_time`` timeline)."""
+
+    times: np.ndarray  # (T,)
+    T_world_source: np.ndarray  # (T, 4, 4)
+    T_world_target: np.ndarray  # (T, 4, 4)
+    link_poses: dict[str, np.ndarray]  # hand link -> (T, 4, 4)
+    phase: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class RearrangeTrialResult:
     success: bool
     reason: str
@@ -208,6 +219,7 @@ class RearrangeTrialResult:
     T_world_target: np.ndarray
     check: CheckResult | None
     wall_time: float
+    trace: RearrangeTrace | None = None
 
 
 def _touching(scene: object, a: str, b: str) -> bool:
@@ -234,6 +246,7 @@ def run_rearrange_trial(
     T_target_source_goal: np.ndarray,
     cfg: RearrangeTrialConfig = RearrangeTrialConfig(),
     seed: int = 0,
+    record: bool = False,
 ) -> RearrangeTrialResult:
     """Grasp the source with the floating hand (``T_src_hand``), carry it to
     ``T_world_target @ T_target_source_goal`` and pour or place; the target rests on a table
@@ -265,9 +278,20 @@ def run_rearrange_trial(
     hand.fingers.set(cfg.preshape_fingers, cfg.preshape_thumb)
     hand.articulation.set_qpos(hand.preshape_qpos(off0, cfg.preshape_fingers, cfg.preshape_thumb))
 
+    rec: dict[str, list] = {"t": [], "src": [], "tgt": [], "links": [], "phase": []}
+    phase = ["grasp"]
+    n_steps = [0]
+
     def steps(n: int) -> None:
         for _ in range(n):
             scene.step()
+            n_steps[0] += 1
+            if record and n_steps[0] % 4 == 0:
+                rec["t"].append(n_steps[0] * dt)
+                rec["src"].append(T_from_pose(src.pose))
+                rec["tgt"].append(T_from_pose(tgt.pose))
+                rec["links"].append([T_from_pose(link.entity_pose) for link in hand.hand_links])
+                rec["phase"].append(phase[0])
 
     steps(5)
     n = int(0.5 / dt)
@@ -292,6 +316,7 @@ def run_rearrange_trial(
             hand.set_float_target(hand.offset_for(_slerp_T(T_a, T_b, s)))
             steps(1)
 
+    phase[0] = "transport"
     T_up = T_wh0.copy()
     T_up[2, 3] += cfg.via_height
     move(T_wh0, T_up, cfg.move_time * 0.5)
@@ -301,8 +326,9 @@ def run_rearrange_trial(
     move(T_via, T_wh_goal, cfg.move_time * 0.6)
     T_palm_src = invert_T(hand.T_world_palm()) @ T_from_pose(src.pose)
     held = bool(np.linalg.norm(T_palm_src[:3, 3] - T_palm_src_grasped[:3, 3]) < cfg.held_tolerance)
+    phase[0] = task_kind
     if task_kind == "pour":
-        steps(int(cfg.hold_time / dt))
+        steps(round(cfg.hold_time / dt))
         res = check_pour(source, target, T_from_pose(src.pose), T_from_pose(tgt.pose), cfg.check)
     else:
         # guarded descent: keep lowering (at most place_max_descent) until the source touches the
@@ -336,7 +362,26 @@ def run_rearrange_trial(
             traj.append(T_from_pose(src.pose))
         res = check_place(source, target, T_from_pose(src.pose), T_from_pose(tgt.pose), np.array(traj[-int(1.0 / dt):]), cfg.check)
     reason = res.reason if held else f"dropped_in_transport:{res.reason}"
-    return RearrangeTrialResult(res.success and held, reason if not res.success or not held else "success", held, T_from_pose(src.pose), T_from_pose(tgt.pose), res, time.perf_counter() - t_wall)
+    trace = None
+    if record and rec["t"]:
+        links = np.array(rec["links"])
+        trace = RearrangeTrace(
+            np.array(rec["t"]),
+            np.array(rec["src"]),
+            np.array(rec["tgt"]),
+            {link.name: links[:, i] for i, link in enumerate(hand.hand_links)},
+            tuple(rec["phase"]),
+        )
+    return RearrangeTrialResult(
+        res.success and held,
+        "success" if res.success and held else reason,
+        held,
+        T_from_pose(src.pose),
+        T_from_pose(tgt.pose),
+        res,
+        time.perf_counter() - t_wall,
+        trace,
+    )
 
 
 def pour_goal(source: ObjectInstance, target: ObjectInstance, tilt_rotvec: np.ndarray, height: float = 0.05) -> np.ndarray:

@@ -138,6 +138,13 @@ class RobotSim:
         self.objects[name] = (obj, entity)
         return entity
 
+    def add_object_on_table(self, obj: ObjectInstance, x: float, y: float, yaw: float = 0.0, name: str | None = None) -> sapien.Entity:
+        """Place ``obj`` upright on the table top at (x, y) turned by ``yaw`` (rad) about z."""
+        from vil_app.geometry.se3 import rotvec_to_matrix
+
+        z = self.table_top - float(obj.mesh.bounds[0, 2]) + 0.001
+        return self.add_object(obj, make_T(rotvec_to_matrix([0.0, 0.0, yaw]), [x, y, z]), name)
+
     def object_pose(self, name: str) -> np.ndarray:
         return T_from_pose(self.objects[name][1].pose)
 
@@ -305,7 +312,7 @@ class RobotSim:
     def holds(self, side: str, object_name: str, max_distance: float = 0.12) -> bool:
         """Whether the object is near the palm and touches the hand."""
         palm = self.link_pose(self.robot.palm_links[side])
-        obj, entity = self.objects[object_name]
+        obj = self.objects[object_name][0]
         centre = self.object_pose(object_name) @ np.append(np.asarray(obj.mesh.centroid), 1.0)
         if np.linalg.norm(centre[:3] - palm[:3, 3]) > max_distance:
             return False

@@ -1,5 +1,7 @@
 """Rerun logging of simulation episodes on the ``sim_time`` timeline.
 
+- Rearrangement trials (``log_rearrange_trial``): ``<root>/{source,target}``, ``<root>/hand/<link>``,
+  ``<root>/phase``, ``<root>/result``.
 - Grasp trials (``log_grasp_trial``): ``<root>/object`` (mesh, pose per sample), ``<root>/hand/
   <link>`` (collision meshes, pose per sample), ``<root>/hand_state/<joint>`` (finger joint
   scalars), ``<root>/phase`` and ``<root>/result`` (text).
@@ -23,6 +25,7 @@ if TYPE_CHECKING:
     import trimesh
 
     from vil_app.sim.grasp_trial import GraspTrialResult
+    from vil_app.sim.rearrange import RearrangeTrialResult
     from vil_app.sim.robot_sim import RobotSim
 
 
@@ -64,6 +67,39 @@ def log_grasp_trial(
             f"{result.reason} drift {result.drift_translation:.4f} m; contacts {', '.join(result.contact_links)}"
         ),
     )
+
+
+def log_rearrange_trial(
+    rec: rr.RecordingStream,
+    root: str,
+    result: RearrangeTrialResult,
+    source_mesh: trimesh.Trimesh,
+    target_mesh: trimesh.Trimesh,
+    side: str = "right",
+) -> None:
+    """Log a recorded rearrangement trial (``run_rearrange_trial(..., record=True)``):
+    ``<root>/source``, ``<root>/target``, ``<root>/hand/<link>``, ``<root>/phase``, ``<root>/result``."""
+    trace = result.trace
+    if trace is None:
+        raise ValueError("the trial was not recorded; run it with record=True")
+    log_mesh(rec, f"{root}/source", source_mesh, color=(200, 180, 120), static=True)
+    log_mesh(rec, f"{root}/target", target_mesh, color=(120, 170, 200), static=True)
+    meshes = urdf_link_meshes(Path(robots_dir()) / "armar_de_hand" / f"armar_de_hand_{side}.urdf")
+    for name in trace.link_poses:
+        if name in meshes:
+            log_mesh(rec, f"{root}/hand/{name}", meshes[name], color=(90, 110, 160), static=True)
+    last_phase = None
+    for k, t in enumerate(trace.times):
+        _set_time(rec, t)
+        log_pose(rec, f"{root}/source", trace.T_world_source[k])
+        log_pose(rec, f"{root}/target", trace.T_world_target[k])
+        for name, poses in trace.link_poses.items():
+            if name in meshes:
+                log_pose(rec, f"{root}/hand/{name}", poses[k])
+        if trace.phase[k] != last_phase:
+            rec.log(f"{root}/phase", rr.TextLog(trace.phase[k]))
+            last_phase = trace.phase[k]
+    rec.log(f"{root}/result", rr.TextLog(f"{result.reason}"))
 
 
 def log_robot_state(
