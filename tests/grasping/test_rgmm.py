@@ -123,6 +123,31 @@ def test_deterministic_bit_identical() -> None:
     assert sa.tobytes() == sb.tobytes()
 
 
+def test_small_sets_and_truncation() -> None:
+    rng = np.random.default_rng(7)
+    few = _cluster(rng, 8, np.zeros(3), np.zeros(3), 0.01, 0.2)
+    m = fit(few, k_range=(1, 4), seed=0)
+    assert m.n_components == 1 and set(m.bic) == {1}
+    # Variance floor: identical poses still give a proper Gaussian.
+    same = np.repeat(few[:1], 5, axis=0)
+    ms = fit(same, k_range=(1, 2), seed=0)
+    assert np.all(np.linalg.eigvalsh(ms.covariances[0]) >= 1e-6 - 1e-12)
+    # Truncated samples stay within the chi-square radius.
+    S = m.sample(500, np.random.default_rng(1), truncate=0.5)
+    pos, quat = rgmm.poses_to_pos_quat(S)
+    u = rgmm.log_map(m.means[0], pos, quat)
+    maha = np.einsum("ni,ij,nj->n", u, np.linalg.inv(m.covariances[0]), u)
+    from scipy.stats import chi2
+
+    assert maha.max() <= chi2.ppf(0.5, 6) + 1e-6
+    full = m.sample(500, np.random.default_rng(1))
+    pos_f, quat_f = rgmm.poses_to_pos_quat(full)
+    uf = rgmm.log_map(m.means[0], pos_f, quat_f)
+    assert np.einsum("ni,ij,nj->n", uf, np.linalg.inv(m.covariances[0]), uf).max() > chi2.ppf(0.5, 6)
+    with pytest.raises(VilError):
+        m.sample(3, np.random.default_rng(0), truncate=1.5)
+
+
 def test_bad_input() -> None:
     with pytest.raises(VilError):
         fit(np.eye(4)[None], k_range=(1, 2))

@@ -196,16 +196,29 @@ class RGMM:
         """Log density of each ``(N, 4, 4)`` pose (tangent-space Gaussians, per component)."""
         return _logsumexp(self.component_log_probs(poses), axis=1)
 
-    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """``n`` poses ``(n, 4, 4)``: component by weight, tangent vector ~ N(0, Sigma_k), Exp."""
+    def sample(self, n: int, rng: np.random.Generator, truncate: float | None = None) -> np.ndarray:
+        """``n`` poses ``(n, 4, 4)``: component by weight, tangent vector ~ N(0, Sigma_k), Exp.
+        With ``truncate`` in (0, 1) the tangent draws are restricted to the central ``truncate``
+        probability mass of each Gaussian (Mahalanobis radius from the chi-square quantile,
+        rejection sampling), which keeps samples in the core of the successful grasps."""
+        from scipy.stats import chi2
+
+        if truncate is not None and not 0.0 < truncate < 1.0:
+            raise VilError(f"truncate must be in (0, 1), got {truncate}")
+        r2 = float(chi2.ppf(truncate, TANGENT_DIM)) if truncate is not None else np.inf
         comp = rng.choice(self.n_components, size=n, p=self.weights)
         out = np.zeros((n, 4, 4))
         for k in range(self.n_components):
             idx = np.nonzero(comp == k)[0]
             if idx.size == 0:
                 continue
-            u = rng.multivariate_normal(np.zeros(TANGENT_DIM), self.covariances[k], size=idx.size)
-            pos, quat = exp_map(self.means[k], u)
+            L = np.linalg.cholesky(self.covariances[k])
+            u = np.zeros((0, TANGENT_DIM))
+            while u.shape[0] < idx.size:
+                z = rng.standard_normal((max(2 * (idx.size - u.shape[0]), 8), TANGENT_DIM))
+                z = z[np.sum(z * z, axis=1) <= r2]
+                u = np.concatenate([u, z @ L.T])
+            pos, quat = exp_map(self.means[k], u[: idx.size])
             out[idx] = pos_quat_to_poses(pos, quat)
         return out
 
@@ -257,13 +270,14 @@ def _component_log_probs(
     return out
 
 
-def _covariance(u: np.ndarray, r: np.ndarray, shrinkage: float, min_variance: float) -> np.ndarray:
-    """Weighted tangent covariance, shrunk towards its diagonal, with a variance floor."""
+def _covariance(u: np.ndarray, r: np.ndarray, shrinkage: float, min_variance: np.ndarray) -> np.ndarray:
+    """Weighted tangent covariance, shrunk towards its diagonal, plus a per-axis variance floor
+    (position block, rotation block)."""
     w = r / r.sum()
     cov = (u * w[:, None]).T @ u
     cov = 0.5 * (cov + cov.T)
     cov = (1.0 - shrinkage) * cov + shrinkage * np.diag(np.diag(cov))
-    return cov + min_variance * np.eye(TANGENT_DIM)
+    return cov + np.diag(min_variance)
 
 
 def _scaled_sq_dist(mean: np.ndarray, pos: np.ndarray, quat: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -322,18 +336,21 @@ def fit_k(
     max_iter: int = 100,
     tol: float = 1e-8,
     shrinkage: float = 1e-3,
-    min_variance: float = 1e-6,
+    min_variance: tuple[float, float] = (1e-6, 1e-5),
     lloyd_iters: int = 10,
 ) -> RGMM:
-    """EM for a fixed number of components ``k`` on positions (N,3) and quaternions (N,4)."""
+    """EM for a fixed number of components ``k`` on positions (N,3) and quaternions (N,4).
+    ``min_variance``: the variance floor of the position (m^2) and rotation-tangent (rad^2)
+    axes, about 1 mm and 0.36 deg of rotation (0.0032 rad on S^3 is half of it)."""
     n = pos.shape[0]
+    min_var = np.array([min_variance[0]] * 3 + [min_variance[1]] * 3, dtype=np.float64)
     means, labels = _init_means(pos, quat, k, rng, lloyd_iters)
     covs = np.empty((k, TANGENT_DIM, TANGENT_DIM))
     weights = np.empty(k)
     for j in range(k):
         members = labels == j
         r = members.astype(np.float64) if members.any() else np.ones(n)
-        covs[j] = _covariance(log_map(means[j], pos, quat), r + 1e-12, shrinkage, min_variance)
+        covs[j] = _covariance(log_map(means[j], pos, quat), r + 1e-12, shrinkage, min_var)
         weights[j] = max(float(members.sum()), 1.0)
     weights /= weights.sum()
 
@@ -349,7 +366,7 @@ def fit_k(
             if nk[j] < 1e-10:
                 continue  # an empty component keeps its parameters (its weight goes to ~0)
             means[j] = karcher_mean(pos, quat, resp[:, j], means[j])
-            covs[j] = _covariance(log_map(means[j], pos, quat), resp[:, j], shrinkage, min_variance)
+            covs[j] = _covariance(log_map(means[j], pos, quat), resp[:, j], shrinkage, min_var)
         weights = nk / nk.sum()
         if abs(ll - prev) <= tol * max(1.0, abs(ll)):
             break
@@ -371,17 +388,21 @@ def fit(
     n_init: int = 3,
     max_iter: int = 100,
     shrinkage: float = 1e-3,
-    min_variance: float = 1e-6,
+    min_variance: tuple[float, float] = (1e-6, 1e-5),
+    min_points_per_component: int = TANGENT_DIM + 1,
 ) -> RGMM:
     """Fit RGMMs with every number of components in ``k_range`` (a ``(lo, hi)`` inclusive pair
     or an iterable of ints), ``n_init`` seeded restarts each, and return the one with the lowest
-    BIC (its ``bic`` field lists all). Components are ordered by decreasing weight."""
+    BIC (its ``bic`` field lists all). Only ``k`` with at least ``min_points_per_component``
+    poses per component are tried (fewer cannot support a full 6x6 covariance, and their
+    near-singular fits would win BIC); ``k = 1`` always is. Components are ordered by decreasing
+    weight."""
     pos, quat = poses_to_pos_quat(poses)
     n = pos.shape[0]
     if n < 2:
         raise VilError(f"a grasp GMM needs at least 2 poses, got {n}")
     ks = list(range(k_range[0], k_range[1] + 1)) if isinstance(k_range, tuple) else list(k_range)
-    ks = [k for k in ks if 1 <= k <= n]
+    ks = [k for k in ks if k == 1 or (k >= 1 and k * min_points_per_component <= n)]
     if not ks:
         raise VilError(f"no valid number of components in {k_range} for {n} poses")
     root = np.random.SeedSequence(seed)
