@@ -1,0 +1,25 @@
+# `vil-app learn` preset (overrides the LearnConfig defaults in vil_app/pipeline/learn.py).
+# Sized for `vil-app learn demos/pour_mug/` on a 2-core CPU; change any key with --set key=value.
+seed: 0
+workers: 2
+mimo_variant: mimo4
+reconstruction:
+  n_points: 1500
+placement:
+  n_queries: 300
+  n_starts: 10
+  iters: 120
+candidates:
+  n_candidates: 200
+discriminate:
+  top_k: 32
+  n_perturb: 12
+  n_starts: 10
+  iters: 120
+sim:
+  max_rearrange: 16
+  relevance: rearrangement
+  record_trials: 3
+gmm:
+  k_min: 1
+  k_max: 4

@@ -1,0 +1,195 @@
+"""`vil-app learn` on tiny settings: every stage, caching / force, determinism, few-shot, the
+skill directory, learn.rrd, bad input.
+
+MIMO weights: a real (untrained, seeded) MIMO network per category written in the shipped
+checkpoint format into a temporary weights folder; the shipped weights are not needed.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from vil_app.config import load_config, to_dict
+from vil_app.errors import VilError
+from vil_app.mimo.model import MimoNet, ModelConfig
+from vil_app.pipeline.learn import LearnConfig, LearnResult, learn
+from vil_app.pipeline.skill import Skill
+
+TINY = [
+    "candidates.n_candidates=40", "discriminate.top_k=12", "discriminate.n_starts=4", "discriminate.iters=20",
+    "discriminate.n_perturb=2", "discriminate.n_closing_queries=32", "placement.n_starts=2", "placement.iters=10",
+    "placement.n_queries=64", "sim.record_trials=2", "sim.relevance=grasp",
+    "reconstruction.mise.resolution_0=8", "reconstruction.n_points=500", "gmm.k_max=2", "gmm.n_init=2",
+]
+
+
+def write_untrained_weights(folder: Path, category: str, seed: int = 0) -> Path:
+    torch.manual_seed(seed)
+    net = MimoNet(ModelConfig())
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{category}_mimo4.pt"
+    torch.save({"config": {"model": to_dict(ModelConfig()), "data": {"category": category}},
+                "state": net.state_dict(), "meta": {}}, path)
+    return path
+
+
+def tiny_config(weights: Path, *extra: str) -> LearnConfig:
+    return load_config(LearnConfig, None, [f"mimo_weights_dir={weights}", *TINY, *extra])
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from vil_app.demo.synth import SynthConfig, generate_demo
+
+    root = tmp_path_factory.mktemp("learn")
+    w = root / "weights"
+    for c in ("mug", "bowl"):
+        write_untrained_weights(w, c)
+    demo = generate_demo(SynthConfig(task="pour_mug", seed=1, resolution="320x288", speed=3.0, rrd=False),
+                         root / "pour_mug").path
+    return {"root": root, "weights": w, "demo": demo}
+
+
+@pytest.fixture(scope="module")
+def first(world: dict[str, Path]) -> LearnResult:
+    return learn([world["demo"]], tiny_config(world["weights"]), world["root"] / "skill")
+
+
+def _names(res: LearnResult) -> list[str]:
+    return [r.name for r in res.records]
+
+
+@pytest.mark.slow
+def test_every_stage_runs_and_skill_round_trips(first: LearnResult) -> None:
+    assert _names(first) == ["perception_0", "reconstruction_0", "references_0", "candidates", "fusion",
+                             "grasp_trials", "gmm"]
+    assert not any(r.cached for r in first.records)
+    d = first.skill_dir
+    for f in ("skill.yaml", "gmm.npz", "grasps.npz", "placement.npz", "primitive.npz", "learn.rrd", "learn_config.yaml"):
+        assert (d / f).is_file(), f
+    sk = Skill.load(d)
+    assert (sk.task, sk.kind, sk.source_category, sk.target_category) == ("pour_mug", "pour", "mug", "bowl")
+    assert np.array_equal(sk.gmm.means, first.skill.gmm.means)
+    assert np.array_equal(sk.gmm.covariances, first.skill.gmm.covariances)
+    assert sk.grasps.shape[1:] == (4, 4) and len(sk.grasps) == sk.gmm.n_samples >= 2
+    assert sk.placement.query_points.shape == (64, 3)
+    assert sk.placement.target_descriptors.shape[0] == 64
+    assert np.allclose(sk.placement.T_target_source_goal[3], [0, 0, 0, 1])
+    assert len(sk.hand_query_points) > 32
+    assert sk.versions["skill_format"] == 1
+    assert sk.statistics["grasp_trials"]["succeeded"] == len(sk.grasps)
+    assert sk.config["discriminate"]["top_k"] == 12
+    s = sk.sample_grasps(20, np.random.default_rng(0))
+    assert s.shape == (20, 4, 4) and np.allclose(np.linalg.det(s[:, :3, :3]), 1.0)
+    # the fused set holds both strategies and every success is in the GMM data
+    fused = first.records[4].summary
+    assert fused["discriminated"] > 0 and fused["transferred"] == 1
+    # the primitive starts where the demo's hand starts
+    assert sk.primitive.n_demos == 1
+
+
+@pytest.mark.slow
+def test_recording_has_every_stage(first: LearnResult) -> None:
+    from vil_app.viz.core import read_entity_paths
+
+    paths = read_entity_paths(first.rrd_path)
+    need = ["/demo/camera/rgb", "/demo/camera/masks", "/demo/hand", "/demo/objects/source/cloud",
+            "/mimo/demo_0/source_mesh", "/mimo/demo_0/target_mesh", "/mimo/demo_0/grasp/robot_hand",
+            "/grasping/candidates/similarity", "/grasping/fused/centres", "/sim/grasp_trials/outcomes",
+            "/grasping/gmm/samples", "/summary"]
+    for p in need:
+        assert p in paths, p
+    assert any(p.startswith("/sim/grasp_trials/trial_") and p.endswith("/hand") for p in paths)
+    assert any(p.startswith("/metrics/counts/grasp_trials/") for p in paths)
+
+
+@pytest.mark.slow
+def test_cached_rerun_and_force_are_bit_identical(first: LearnResult, world: dict[str, Path]) -> None:
+    out = world["root"] / "skill"
+    again = learn([world["demo"]], tiny_config(world["weights"]), out)
+    assert all(r.cached for r in again.records)
+    assert again.seconds < 30
+    # a later stage's config changes: only that stage recomputes
+    changed = learn([world["demo"]], tiny_config(world["weights"], "gmm.n_init=3"), out)
+    assert [r.name for r in changed.records if not r.cached] == ["gmm"]
+    # force: everything recomputed, same GMM to the bit
+    forced = learn([world["demo"]], tiny_config(world["weights"]), out, force=True)
+    assert not any(r.cached for r in forced.records)
+    for a in ("weights", "means", "covariances"):
+        assert np.array_equal(getattr(forced.skill.gmm, a), getattr(first.skill.gmm, a)), a
+
+
+@pytest.mark.slow
+def test_few_shot_two_demos_one_skill(first: LearnResult, world: dict[str, Path]) -> None:
+    from vil_app.demo.synth import SynthConfig, generate_demo
+
+    demo2 = generate_demo(SynthConfig(task="pour_mug", seed=3, resolution="320x288", speed=3.0, rrd=False),
+                          world["root"] / "pour_mug_b").path
+    out = world["root"] / "skill_fewshot"
+    shutil.copytree(first.skill_dir, out)  # demo 0's stages are reused from the cache
+    res = learn([world["demo"], demo2], tiny_config(world["weights"]), out)
+    cached = {r.name: r.cached for r in res.records}
+    assert cached["perception_0"] and cached["reconstruction_0"] and cached["references_0"] and cached["candidates"]
+    assert not cached["perception_1"] and not cached["fusion"]
+    sk = Skill.load(out)
+    assert len(sk.demos) == 2 and sk.placement.n_demos == 2
+    assert sk.primitive.n_demos == 2 and np.abs(sk.primitive.cov_pos).sum() > 0  # covariance over demos
+    f = np.load(out / "stages" / "fusion" / "fusion.npz")
+    assert set(np.unique(f["demo"]).tolist()) == {0, 1}
+    assert f["candidate_distance"].shape[0] == 2
+
+
+def test_invalid_demo_dir_names_the_stage(tmp_path: Path) -> None:
+    (tmp_path / "demo").mkdir()
+    with pytest.raises(VilError) as e:
+        learn([tmp_path / "demo"], LearnConfig(), tmp_path / "out")
+    assert e.value.stage == "demo" and "not valid" in str(e.value)
+    assert not (tmp_path / "out" / "skill.yaml").exists()
+
+
+def test_missing_mimo_weights(world: dict[str, Path], tmp_path: Path) -> None:
+    w = tmp_path / "w"
+    write_untrained_weights(w, "mug")  # the bowl (target) has none
+    with pytest.raises(VilError) as e:
+        learn([world["demo"]], tiny_config(w), tmp_path / "out")
+    assert e.value.stage == "reconstruction"
+    assert "bowl" in str(e.value) and "train-mimo" in str(e.value)
+    assert not (tmp_path / "out" / "skill.yaml").exists()
+
+
+@pytest.mark.slow
+def test_no_grasp_survives_keeps_caches_and_old_skill(first: LearnResult, world: dict[str, Path]) -> None:
+    out = world["root"] / "skill_fail"
+    shutil.copytree(first.skill_dir, out)
+    before = (out / "skill.yaml").read_text()
+    # the fingers do not close: every trial fails
+    cfg = tiny_config(world["weights"], "discriminate.top_k=3", "discriminate.n_perturb=0", "sim.grasp.squeeze=0.0",
+                      "sim.grasp.close_time=0.05", "sim.record_trials=0")
+    with pytest.raises(VilError) as e:
+        learn([world["demo"]], cfg, out)
+    assert e.value.stage == "grasp_trials" and "no grasp survived" in str(e.value)
+    assert (out / "skill.yaml").read_text() == before  # the earlier skill is untouched
+    assert (out / "learn_failed.rrd").is_file()
+    for name in ("perception_0", "reconstruction_0", "references_0", "candidates", "fusion", "grasp_trials"):
+        assert (out / "stages" / name / "fingerprint.txt").is_file(), name
+    assert not list(out.glob(".*partial"))
+
+
+@pytest.mark.slow
+def test_cli_summary_and_exit_code(first: LearnResult, world: dict[str, Path], tmp_path: Path) -> None:
+    args = [sys.executable, "-m", "vil_app.cli", "learn", str(world["demo"]), "--out", str(first.skill_dir),
+            "--set", f"mimo_weights_dir={world['weights']}"] + [x for o in TINY for x in ("--set", o)]
+    p = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "grasp_trials" in p.stdout and "yes" in p.stdout
+    assert f"vil-app view {first.skill_dir / 'learn.rrd'}" in p.stdout.replace("\n", "")
+    bad = subprocess.run([sys.executable, "-m", "vil_app.cli", "learn", str(tmp_path / "nope")], capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 2 and "error:" in bad.stderr
