@@ -118,17 +118,24 @@ def _check_on_table(lay: DemoLayout) -> None:
 
 
 def _centroid_above(mesh: trimesh.Trimesh, T_world_table: np.ndarray) -> np.ndarray:
-    """Centroid of the volume of a closed mesh above the table plane (uniform samples)."""
+    """Centroid of the volume above the table plane of a reconstruction's largest piece there
+    (uniform samples inside each closed piece)."""
     import open3d as o3d
 
     rng = np.random.default_rng(0)
-    x = rng.uniform(mesh.bounds[0], mesh.bounds[1], (400_000, 3))
-    x = x[(x - T_world_table[:3, 3]) @ T_world_table[:3, 2] > 0]
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    inside = scene.compute_occupancy(o3d.core.Tensor(x.astype(np.float32))).numpy() > 0
-    return x[inside].mean(0)
+    best, best_vol = np.zeros((0, 3)), 0.0
+    for piece in mesh.split(only_watertight=True):
+        x = rng.uniform(piece.bounds[0], piece.bounds[1], (400_000, 3))
+        x = x[(x - T_world_table[:3, 3]) @ T_world_table[:3, 2] > 0]
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(np.asarray(piece.vertices, np.float32)),
+                            o3d.core.Tensor(np.asarray(piece.faces, np.uint32)))
+        x = x[scene.compute_occupancy(o3d.core.Tensor(x.astype(np.float32))).numpy() > 0]
+        vol = len(x) * np.prod(piece.extents) / 400_000
+        if vol > best_vol:
+            best, best_vol = x, vol
+    assert len(best) > 1000
+    return best.mean(0)
 
 
 def _planar_distance(a: np.ndarray, b: np.ndarray, T_world_table: np.ndarray) -> float:

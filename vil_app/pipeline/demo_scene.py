@@ -32,7 +32,12 @@ import yaml
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T
 from vil_app.objects.base import CATEGORIES, ObjectInstance
-from vil_app.objects.mesh_import import _base_centre_xy, _heading_yaw, geometric_keypoints, repair_mesh
+from vil_app.objects.mesh_import import (
+    _base_centre_xy,
+    _heading_yaw,
+    geometric_keypoints,
+    repair_mesh,
+)
 from vil_app.perception.demonstration import Demonstration
 from vil_app.pipeline.trial_scene import TrialScene, TrialSceneConfig
 from vil_app.sim.robot_sim import RobotSceneConfig
@@ -130,34 +135,60 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _cut_at_table(mesh: trimesh.Trimesh, role: str) -> trimesh.Trimesh:
-    """The part of a closed mesh (table frame) above the table plane z = 0, its largest body."""
+def _is_clean_body(mesh: trimesh.Trimesh) -> bool:
+    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.body_count == 1)
+
+
+def _above_table(mesh: trimesh.Trimesh, role: str, cfg: DemoSceneConfig) -> trimesh.Trimesh:
+    """The largest closed body of a reconstruction (table frame) above the table plane z = 0:
+    each piece closed (repaired where needed) and cut at the plane if it reaches below it."""
     from vil_app.objects.procedural import manifold_to_trimesh, trimesh_to_manifold
 
-    if mesh.bounds[0, 2] >= -_BELOW_TABLE_M:
-        return mesh
-    cut = manifold_to_trimesh(trimesh_to_manifold(mesh).trim_by_plane([0.0, 0.0, 1.0], 0.0))
-    if len(cut.faces) == 0 or abs(cut.volume) < _MIN_VOLUME_M3:
+    best: trimesh.Trimesh | None = None
+    bodies = [b for b in mesh.split(only_watertight=False) if b.bounds[1, 2] > 0.0 and len(b.faces) >= 4]
+    bodies.sort(key=lambda b: -b.convex_hull.volume)
+    for body in bodies:
+        if best is not None and body.convex_hull.volume <= best.volume:
+            break  # no later piece can be larger above the table
+        closed = body if _is_clean_body(body) else repair_mesh(body, resolution=cfg.repair_resolution,
+                                                                max_faces=4 * cfg.max_faces).mesh
+        if closed.volume < 0:
+            closed.invert()
+        if closed.bounds[0, 2] < -_BELOW_TABLE_M:
+            try:
+                man = trimesh_to_manifold(closed)
+            except ValueError:  # closed by its edges but pinched somewhere
+                man = trimesh_to_manifold(repair_mesh(closed, resolution=cfg.repair_resolution,
+                                                      max_faces=4 * cfg.max_faces).mesh)
+            cut = manifold_to_trimesh(man.trim_by_plane([0.0, 0.0, 1.0], 0.0))
+            if len(cut.faces) == 0:
+                continue
+            closed = max(cut.split(only_watertight=False), key=lambda p: abs(p.volume))
+        if abs(closed.volume) >= _MIN_VOLUME_M3 and (best is None or closed.volume > best.volume):
+            best = closed
+    if best is None:
         raise VilError(f"the demo's {role} reconstruction lies below the demo's table plane; the perception "
-                       "stage's table or object clouds are wrong (check learn.rrd, then re-run `vil-app learn --force`)")
-    parts = cut.split(only_watertight=False)
-    return max(parts, key=lambda p: abs(p.volume)) if len(parts) > 1 else cut
+                       "stage's table or object clouds are wrong (check learn.rrd, then re-run "
+                       "`vil-app learn --force`)")
+    return best
 
 
-def demo_object(mesh_world: np.ndarray | trimesh.Trimesh, T_world_table: np.ndarray, category: str, name: str,
-                cfg: DemoSceneConfig = DemoSceneConfig()) -> tuple[ObjectInstance, np.ndarray]:
+def demo_object(mesh_world: trimesh.Trimesh, T_world_table: np.ndarray, category: str, role: str,
+                name: str, cfg: DemoSceneConfig = DemoSceneConfig()) -> tuple[ObjectInstance, np.ndarray]:
     """An ``ObjectInstance`` from a reconstruction in the demo's world frame, and its canonical
     frame in that world (``T_world_obj``): upright along the table normal, origin at the base
-    centre, a mug's handle at +x."""
-    role = name.rsplit("_", 1)[-1]
+    centre, a mug's handle at +x. ``role`` (source / target) names it in error messages."""
     T_table_world = invert_T(T_world_table)
     m = mesh_world.copy()
     m.apply_transform(T_table_world)
-    # one closed body first (the cut needs a 2-manifold), then the cut, then the face budget
-    m = repair_mesh(m, resolution=cfg.repair_resolution, max_faces=cfg.max_faces).mesh
-    m = _cut_at_table(m, role)
-    res = repair_mesh(m, resolution=cfg.repair_resolution, max_faces=cfg.max_faces)
-    m = res.mesh
+    try:
+        m = _above_table(m, role, cfg)
+        m = repair_mesh(m, resolution=cfg.repair_resolution, max_faces=cfg.max_faces).mesh
+        if m.body_count > 1:  # decimation can pinch off thin bits (e.g. a blob's flat fringe)
+            m = max(m.split(only_watertight=False), key=lambda p: abs(p.volume))
+    except (VilError, ValueError) as e:
+        raise VilError(f"the demo's {role} reconstruction could not be made one closed body ({e}); re-run "
+                       "`vil-app learn --force` or use --scene random") from None
     T_obj_table = np.eye(4)
 
     def move(A: np.ndarray) -> None:
@@ -172,9 +203,9 @@ def demo_object(mesh_world: np.ndarray | trimesh.Trimesh, T_world_table: np.ndar
         move(make_T(_rot_z(yaw)))
         c = _base_centre_xy(m)
         move(make_T(np.eye(3), [-c[0], -c[1], 0.0]))
-    if not (m.is_watertight and m.is_winding_consistent and m.body_count == 1):
-        raise VilError(f"the demo's {role} reconstruction could not be made one closed body; "
-                       "re-run `vil-app learn --force` or use --scene random")
+    if not _is_clean_body(m):
+        raise VilError(f"the demo's {role} reconstruction could not be made one closed body; re-run "
+                       "`vil-app learn --force` or use --scene random")
     part_names = tuple(CATEGORIES.get(category).PART_NAMES) if category in CATEGORIES else ("object",)
     inst = ObjectInstance(category=category, name=name, mesh=m, keypoints=geometric_keypoints(m, category),
                           params={}, split="demo", seed=0, part_names=part_names)
@@ -254,10 +285,13 @@ def demo_layout(skill_dir: str | Path, demo_index: int = 0, cfg: TrialSceneConfi
     meta = _skill_meta(skill_dir)
     dem, src_mesh, tgt_mesh = _load_demo_stages(skill_dir, demo_index, meta)
     T_wt = dem.T_world_table
-    src, T_ds = demo_object(src_mesh, T_wt, str(meta["source_category"]), f"demo{demo_index}_source", scene_cfg)
-    tgt, T_dt = demo_object(tgt_mesh, T_wt, str(meta["target_category"]), f"demo{demo_index}_target", scene_cfg)
+    src, T_ds = demo_object(src_mesh, T_wt, str(meta["source_category"]), "source", f"demo{demo_index}_source",
+                            scene_cfg)
+    tgt, T_dt = demo_object(tgt_mesh, T_wt, str(meta["target_category"]), "target", f"demo{demo_index}_target",
+                            scene_cfg)
     # rotate the demo table frame so the camera's view direction becomes +x
-    R = make_T(_rot_z(-_view_yaw(dem)))
+    view_yaw = _view_yaw(dem)
+    R = make_T(_rot_z(-view_yaw))
     T_table_world = invert_T(T_wt)
     T_rs, T_rt = R @ T_table_world @ T_ds, R @ T_table_world @ T_dt  # rotated table frame <- objects
     pts = np.concatenate([trimesh.transform_points(src.mesh.vertices, T_rs),
@@ -276,7 +310,7 @@ def demo_layout(skill_dir: str | Path, demo_index: int = 0, cfg: TrialSceneConfi
     T_ws, T_wt_ = place(T_rs), place(T_rt)
     notes.update({
         "demo": str(meta["demos"][demo_index]),
-        "view_yaw_deg": f"{np.degrees(_view_yaw(dem)):.1f}",
+        "view_yaw_deg": f"{np.degrees(view_yaw):.1f}",
         "source_xy": f"{T_ws[0, 3]:.3f}, {T_ws[1, 3]:.3f}",
         "target_xy": f"{T_wt_[0, 3]:.3f}, {T_wt_[1, 3]:.3f}",
         "faces": f"{len(src.mesh.faces)}, {len(tgt.mesh.faces)}",
