@@ -6,7 +6,8 @@ direction (the learned grasp distribution is in the object frame), and a support
 reject grasps from below for reasons that have nothing to do with the grasp. Reachability over a
 table is the execution stage's job (IK).
 
-Sequence: hand open at a pre-grasp offset along -approach -> approach -> close -> gravity on ->
+Sequence: hand open (thumb pre-shaped) at a pre-grasp offset along -approach -> approach ->
+close -> gravity on ->
 lift 0.15 m -> shake (translation and rotation cycles) -> hold. Success: the object is still in
 the hand, drift of the palm-to-object pose below 2 cm / 15 deg.
 """
@@ -304,7 +305,8 @@ def run_grasp_trials(
     workers: int = 2,
 ) -> list[GraspTrialResult]:
     """Trials of many hand poses ``(N, 4, 4)`` on one object, in ``workers`` spawned processes
-    (each builds the scene once and resets it between trials). Results are in input order and
+    (each loads the object and its collision geometry once, then builds a fresh ~15 ms scene per
+    trial, see ``GraspTrialWorld``). Results are in input order and
     do not depend on ``workers``. Callers' entry points need an ``if __name__ == "__main__":``
     guard (spawned workers and CoACD re-import the main module)."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)

@@ -176,29 +176,32 @@ class RobotSim:
 
     # ---- motion ----------------------------------------------------------------------------
     def track(self, names: list[str], waypoints: np.ndarray, durations: np.ndarray) -> TrackingResult:
-        """PD-track a joint trajectory through ``waypoints`` (K, n) from the current state, each
-        segment taking ``durations[k]`` s with a minimum-jerk time law."""
+        """PD-track a joint trajectory from the current state through ``waypoints`` (K, n),
+        reaching waypoint k after ``sum(durations[:k+1])`` s: a cubic spline in time with zero
+        velocity at both ends (smooth through dense waypoints, e.g. from a movement primitive)."""
+        from scipy.interpolate import CubicSpline
+
         q_now = self.qpos()
-        prev = np.array([q_now[n] for n in names])
+        start = np.array([q_now[n] for n in names])
+        Q = np.vstack([start, np.asarray(waypoints, dtype=np.float64).reshape(-1, len(names))])
+        d = np.asarray(durations, dtype=np.float64).reshape(-1)
+        if len(d) != len(Q) - 1 or np.any(d <= 0):
+            raise VilError(f"need one positive duration per waypoint, got {d.tolist()} for {len(Q) - 1} waypoints")
+        times = np.concatenate([[0.0], np.cumsum(d)])
+        spline = CubicSpline(times, Q, bc_type="clamped")
+        idx = [self.joint_index[n] for n in names]
+        n_steps = max(1, round(times[-1] / self.dt))
         max_err = 0.0
-        steps = 0
-        for target, dur in zip(np.asarray(waypoints, dtype=np.float64), np.asarray(durations, dtype=np.float64)):
-            n_steps = max(1, round(dur / self.dt))
-            for i in range(n_steps):
-                s = (i + 1) / n_steps
-                s = 10 * s**3 - 15 * s**4 + 6 * s**5
-                cmd = prev + (target - prev) * s
-                self.drive_to(dict(zip(names, cmd.tolist())))
-                self.step()
-                steps += 1
-                q = self.articulation.get_qpos()
-                err = float(np.max(np.abs(np.array([q[self.joint_index[n]] for n in names]) - cmd)))
-                max_err = max(max_err, err)
-            prev = target
-        self.step(int(0.1 / self.dt))
+        for i in range(n_steps):
+            cmd = spline(min((i + 1) * self.dt, times[-1]))
+            self.drive_to(dict(zip(names, cmd.tolist())))
+            self.step()
+            q = self.articulation.get_qpos()
+            max_err = max(max_err, float(np.max(np.abs(q[idx] - cmd))))
+        self.step(round(0.1 / self.dt))
         q = self.articulation.get_qpos()
-        final = float(np.max(np.abs(np.array([q[self.joint_index[n]] for n in names]) - prev)))
-        return TrackingResult(max_err, final, steps)
+        final = float(np.max(np.abs(q[idx] - Q[-1])))
+        return TrackingResult(max_err, final, n_steps)
 
     def plan_hand_poses(self, side: str, T_world_hands: list[np.ndarray], ik_cfg: IKConfig = IKConfig()) -> np.ndarray:
         """IK for each hand pose (world frame) with warm starts; VilError if one is unreachable."""
