@@ -1,0 +1,83 @@
+"""``vil-app train-mimo`` and ``vil-app mimo show|reconstruct``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+mimo_app = typer.Typer(help="Inspect the MIMO neural fields (reconstruction, descriptors, transfer).",
+                       no_args_is_help=True)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("train-mimo")
+    def train_mimo(
+        category: str = typer.Option(..., help="Object category (mug, bowl, bottle, container)."),
+        variant: str = typer.Option("mimo4", help="ndf | mimo3 | mimo4"),
+        config: Path = typer.Option(None, help="YAML preset (e.g. configs/mimo/mug.yaml)."),
+        out: Path = typer.Option(None, help="Run directory (default: the user cache)."),
+        resume: bool = typer.Option(False, help="Continue the checkpoint in --out."),
+        ship: bool = typer.Option(False, help="Export fp16 weights + model card to vil_app/weights/mimo/."),
+        device: str = typer.Option("cpu", help="cpu or cuda."),
+        set_: list[str] = typer.Option([], "--set", help="Config override key.sub=value (repeatable)."),
+    ) -> None:
+        """Train a MIMO model (builds its dataset first). Under ``torchrun`` it runs DDP."""
+        from vil_app.mimo.train import _dist_info, default_run_dir, export_weights, resolve_config, train
+
+        cfg = resolve_config(category, variant, config, tuple(set_))
+        run_dir = out or default_run_dir(category, variant)
+        metrics = train(cfg, run_dir, resume=resume, device=device)
+        rank, _, distributed = _dist_info()
+        if rank == 0:
+            typer.echo(" ".join(f"{k}={v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
+            if ship:
+                cmd = (f"vil-app train-mimo --category {category} --variant {variant}"
+                       + (f" --config {config}" if config else "") + " --ship")
+                typer.echo(f"shipped {export_weights(run_dir, command=cmd)}")
+        if distributed:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+
+    @mimo_app.command("show")
+    def show(
+        category: str = typer.Option("mug", help="Object category."),
+        variant: str = typer.Option("mimo4", help="ndf | mimo3 | mimo4"),
+        out: Path = typer.Option(Path("mimo_show"), help="Output directory for the .rrd recording."),
+        seed: int = typer.Option(0, help="Seed for the pose, view and transfer."),
+    ) -> None:
+        """Log a partial view, its reconstruction, descriptor colours and a transferred pose to Rerun."""
+        from vil_app.mimo.show import show_mimo
+
+        path = show_mimo(category, variant, out, seed)
+        typer.echo(f"recording written to {path}")
+
+    @mimo_app.command("reconstruct")
+    def reconstruct(
+        points: Path = typer.Argument(..., help="Point cloud: .npy (N, 3) or .ply, metres."),
+        category: str = typer.Option(..., help="Object category of the cloud."),
+        variant: str = typer.Option("mimo4"),
+        out: Path = typer.Option(Path("reconstruction.ply"), help="Output mesh (.ply/.obj/.stl)."),
+    ) -> None:
+        """Reconstruct a watertight mesh from a (partial) point cloud."""
+        import numpy as np
+
+        from vil_app.errors import VilError
+        from vil_app.io import atomic_path
+        from vil_app.mimo import load_mimo
+
+        if not points.exists():
+            raise VilError(f"point cloud {points} does not exist")
+        if points.suffix == ".npy":
+            pts = np.load(points)
+        else:
+            import trimesh
+
+            pts = np.asarray(trimesh.load(points).vertices)
+        mesh = load_mimo(category, variant).reconstruct(pts)
+        with atomic_path(out) as tmp:
+            mesh.export(tmp, file_type=out.suffix.lstrip("."))
+        typer.echo(f"{out}: {len(mesh.vertices)} vertices, watertight={mesh.is_watertight}")
+
+    app.add_typer(mimo_app, name="mimo")
