@@ -147,8 +147,8 @@ class FitHandEstimator:
 
     def _fresh(self, obs: FrameObservation, pts: np.ndarray, mask: np.ndarray, dist: np.ndarray, ob: object) -> HandState:
         fc = self.cfg.fit
-        tip, tail, arm_dir, touches = arm_axis(mask, obs.points_world)
-        cands = initial_states(tip, tail, arm_dir, fc.init_rolls, self.side, self.fitter.dims, both_directions=True)
+        _, _, arm_dir, touches = arm_axis(mask, obs.points_world)
+        cands = initial_states(pts, arm_dir, fc.init_rolls, self.side, self.fitter.dims, both_directions=not touches)
         coarse = self.fitter.observation(pts, mask, obs.depth, obs.K, obs.T_world_cam, dist, fc.init_points)
         fits = self.fitter.fit_rgbd(cands, coarse, fc.init_iterations, temporal=False, rigid_only=True)
         fits = sorted(fits, key=lambda s: s.loss)[: fc.init_keep]
@@ -173,11 +173,11 @@ class FitHandEstimator:
         if self.prev is not None:
             inits = [self.prev]
             if self.prev2 is not None:
-                inits = [_extrapolate(self.prev, 0.7 * (self.prev.T_world_wrist[:3, 3] - self.prev2.T_world_wrist[:3, 3]))]
+                inits.append(_extrapolate(self.prev, self.prev.T_world_wrist[:3, 3] - self.prev2.T_world_wrist[:3, 3]))
             fc = self.cfg.fit
             coarse = self.fitter.fit_rgbd(inits, ob, fc.coarse_iterations, temporal=True, rigid_only=True, scale=fc.coarse_scale)
-            fits = self.fitter.fit_rgbd(coarse, ob, fc.iterations, temporal=True)
-            state = max(fits, key=lambda s: (_score(s) - 0.02 * s.loss))
+            start = min(coarse, key=lambda s: s.loss)
+            state = self.fitter.fit_rgbd([start], ob, fc.iterations, temporal=True)[0]
             self.since_fresh += 1
             if _score(state) < self.cfg.min_confidence and self.since_fresh >= self.cfg.reinit_every:
                 fresh = self._fresh(obs, pts, mask, dist, ob)

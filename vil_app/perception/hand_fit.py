@@ -40,7 +40,7 @@ N_PARAMS = 28
 class FitConfig:
     """Weights and iteration counts of the hand model fit."""
 
-    iterations: int = 8
+    iterations: int = 6
     """Levenberg-Marquardt iterations per frame when tracking (warm start)."""
     init_iterations: int = 14
     """Iterations of a fresh initialisation (all candidates in one batch)."""
@@ -49,7 +49,7 @@ class FitConfig:
     first fitted as a rigid hand on ``init_points`` points, the best ``init_keep`` in full."""
     init_points: int = 100
     init_keep: int = 3
-    max_points: int = 180
+    max_points: int = 250
     """Observed hand points used per frame (evenly subsampled)."""
     data_scale_m: float = 0.006
     """Scale of the robust (Cauchy) loss on point-to-surface distances."""
@@ -65,7 +65,9 @@ class FitConfig:
     temporal_joint_rad: float = 0.3
     joint_prior_rad: float = 1.5
     """Pull of each joint towards a relaxed open hand (std, radians)."""
-    forearm_limit_rad: float = 1.0
+    forearm_limit_rad: float = 2.6
+    forearm_weight: float = 0.3
+    """Weight of points explained by the forearm (the hand matters; the arm is most points)."""
     thumb_down_limit: float = 0.75
     """The thumb-side axis may point down (world -z) by at most this cosine before it costs."""
     w_thumb_down: float = 3.0
@@ -206,8 +208,10 @@ class HandFitter:
         fdir = (R @ d[:, :, None])[:, :, 0]
         return R, t, kp, fdir
 
-    def sdf(self, P: torch.Tensor, R: torch.Tensor, t: torch.Tensor, kp: torch.Tensor, fdir: torch.Tensor) -> torch.Tensor:
-        """Signed distance ``(B,N)`` from points ``(N,3)`` (world) to B hand + forearm surfaces."""
+    def sdf(self, P: torch.Tensor, R: torch.Tensor, t: torch.Tensor, kp: torch.Tensor, fdir: torch.Tensor,
+            with_part: bool = False):
+        """Signed distance ``(B,N)`` from points ``(N,3)`` (world) to B hand + forearm surfaces
+        (and, with ``with_part``, whether the forearm is the nearest part)."""
         a = kp[:, self.bone_a]
         ab = kp[:, self.bone_b] - a
         ap = P[None, :, None, :] - a[:, None]
@@ -223,7 +227,10 @@ class HandFitter:
         u = (sp * fdir[:, None]).sum(-1).clamp(0.0, self.fa_len)
         r = self.fa_r0 + (self.fa_r1 - self.fa_r0) * u / self.fa_len
         d_fa = torch.linalg.norm(sp - u[..., None] * fdir[:, None], dim=-1) - r
-        return torch.minimum(torch.minimum(d_seg.min(-1).values, d_palm), d_fa)
+        d_hand = torch.minimum(d_seg.min(-1).values, d_palm)
+        if with_part:
+            return torch.minimum(d_hand, d_fa), d_fa < d_hand
+        return torch.minimum(d_hand, d_fa)
 
     def _surface_samples(self, R: torch.Tensor, t: torch.Tensor, kp: torch.Tensor, fdir: torch.Tensor, cam: torch.Tensor) -> torch.Tensor:
         """Points ``(B,S,3)`` on the camera-facing side of each model: bone axes, palm plane and
@@ -266,8 +273,10 @@ class HandFitter:
                         prior: torch.Tensor | None, scale: float = 1.0) -> torch.Tensor:
         cfg = self.cfg
         R, t, kp, fdir = self._model(R0, th)
-        d = self.sdf(obs.P, R, t, kp, fdir) / (cfg.data_scale_m * scale)
-        r_data = torch.sign(d) * torch.sqrt(torch.log1p(d * d)) / np.sqrt(obs.P.shape[0])
+        d, on_fa = self.sdf(obs.P, R, t, kp, fdir, with_part=True)
+        d = d / (cfg.data_scale_m * scale)
+        w = torch.where(on_fa, cfg.forearm_weight, 1.0)
+        r_data = torch.sign(d) * torch.sqrt(w * torch.log1p(d * d)) / np.sqrt(obs.P.shape[0])
         u, v, z = self._project(obs, self._surface_samples(R, t, kp, fdir, obs.cam))
         H, W = obs.mask.shape
         dpx = _bilinear(obs.D, u.clamp(0, W - 1), v.clamp(0, H - 1))
@@ -454,18 +463,41 @@ def _bilinear(img: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tens
     return (a * (1 - du) + b * du) * (1 - dv) + (c * (1 - du) + d * du) * dv
 
 
-def initial_states(tip: np.ndarray, tail: np.ndarray, arm_dir: np.ndarray, n_rolls: int, side: hh.HandSide,
+def forearm_angles_for(R_world_wrist: np.ndarray, d_world: np.ndarray, side: hh.HandSide = "right") -> np.ndarray:
+    """The two forearm angles (see :func:`forearm_local_dir`) of a world wrist->elbow direction."""
+    d = R_world_wrist.T @ (d_world / np.linalg.norm(d_world))
+    if side == "left":
+        d = d * np.array([-1.0, 1.0, 1.0])
+    a = -np.arcsin(np.clip(d[2], -1.0, 1.0))
+    b = np.arctan2(d[0], -d[1])
+    return np.array([a, b])
+
+
+def initial_states(points: np.ndarray, axis: np.ndarray, n_rolls: int, side: hh.HandSide,
                    dims: hh.HandDimensions, both_directions: bool = True) -> list[HandState]:
-    """Candidate hand states for a fresh start: the hand's +y along ``arm_dir`` (towards the
-    fingers), the wrist ~14 cm behind the farthest hand point ``tip``, rolled about the arm;
-    with ``both_directions`` also the reversed arm direction from the other end ``tail``."""
+    """Candidate hand states for a fresh start from the hand/arm points and their principal
+    ``axis``: for each direction of the axis, the hand is the end part (points within 16 cm of
+    the far end), its own principal axis gives the finger direction +y, the wrist sits 15 cm
+    behind the tip, the forearm points from the wrist to the rest of the arm; rolls about +y."""
     out = []
     q = hh.preshape("open")
-    dirs = [(arm_dir, tip)]
-    if both_directions:
-        dirs.append((-arm_dir, tail))
-    for d, tp in dirs:
-        y = d / np.linalg.norm(d)
+    P = np.asarray(points, np.float64)
+    c = P.mean(0)
+    for sgn in ((1.0, -1.0) if both_directions else (1.0,)):
+        ax = sgn * axis / np.linalg.norm(axis)
+        proj = (P - c) @ ax
+        tip = c + ax * np.percentile(proj, 99)
+        dist_tip = np.linalg.norm(P - tip, axis=1)
+        H = P[dist_tip < 0.16 * dims.scale]
+        y = ax
+        if len(H) >= 10:
+            ch = H.mean(0)
+            _, _, vt = np.linalg.svd(H - ch, full_matrices=False)
+            y = vt[0] if vt[0] @ ax > 0 else -vt[0]
+        wrist = tip - 0.15 * dims.scale * y
+        rest = P[dist_tip > 0.22 * dims.scale]
+        fdir = (rest.mean(0) - wrist) if len(rest) >= 10 else -y
+        fdir = fdir / max(np.linalg.norm(fdir), 1e-9)
         ref = np.array([0.0, 0.0, 1.0]) if abs(y[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
         x0 = np.cross(y, ref)
         x0 /= np.linalg.norm(x0)
@@ -476,6 +508,7 @@ def initial_states(tip: np.ndarray, tail: np.ndarray, arm_dir: np.ndarray, n_rol
             z = np.cross(x, y)
             T = np.eye(4)
             T[:3, :3] = np.stack([x, y, z], 1)
-            T[:3, 3] = tp - 0.14 * dims.scale * y
-            out.append(HandState(T, q.copy(), np.zeros(2), hh.forward_kinematics(T, q, side, dims)))
+            T[:3, 3] = wrist
+            fa = np.clip(forearm_angles_for(T[:3, :3], fdir, side), -1.5, 1.5)
+            out.append(HandState(T, q.copy(), fa, hh.forward_kinematics(T, q, side, dims)))
     return out

@@ -37,6 +37,8 @@ class ObjectsConfig:
     cluster_eps_m: float = 0.02
     """DBSCAN neighbourhood of the first-frame clustering."""
     min_object_points: int = 40
+    merge_xy_m: float = 0.03
+    """Clusters closer than this in the table plane are one object."""
     """Clusters with fewer points are ignored (noise, flying pixels)."""
     init_frames: int = 10
     """Frames searched (from the start) for a frame showing at least two objects."""
@@ -350,6 +352,11 @@ class GeometricSegmenter(_TrackerBase):
         free, valid = self._free_points(obs, hand, cfg.hand_margin_px)
         if not self.objs:
             clusters = self._clusters(obs, free)
+            # drop clusters that are mostly hand/arm fringe (pixels next to the hand mask)
+            from scipy import ndimage
+
+            near_hand = ndimage.binary_dilation(hand.mask, iterations=3 + cfg.hand_margin_px).reshape(-1)
+            clusters = [c for c in clusters if near_hand[c[0]].mean() < 0.5]
             self.found_counts.append(len(clusters))
             if len(clusters) >= 2 or obs.index >= cfg.init_frames - 1:
                 if len(clusters) < 2:
@@ -374,11 +381,28 @@ class GeometricSegmenter(_TrackerBase):
         if len(pts) < cfg.min_object_points:
             return []
         labels = np.asarray(_pcd(pts).cluster_dbscan(cfg.cluster_eps_m, 8, print_progress=False))
-        out = []
-        for lab in range(labels.max() + 1 if len(labels) else 0):
-            sel = labels == lab
-            if sel.sum() >= cfg.min_object_points:
-                out.append((flat[sel], pts[sel]))
+        groups = [np.nonzero(labels == lab)[0] for lab in range(labels.max() + 1 if len(labels) else 0)]
+        groups = [g for g in groups if len(g) >= 8]
+        # parts of one object split by missing depth (rims, edges): merge clusters that touch in
+        # the table plane (objects stand apart on the table)
+        T = obs.table.T_world_table
+        xy = (pts - T[:3, 3]) @ T[:3, :2]
+        merged = True
+        while merged and len(groups) > 1:
+            merged = False
+            from scipy.spatial import cKDTree
+
+            for a in range(len(groups)):
+                ta = cKDTree(xy[groups[a]])
+                for b in range(a + 1, len(groups)):
+                    if ta.query(xy[groups[b]], k=1)[0].min() < cfg.merge_xy_m:
+                        groups[a] = np.concatenate([groups[a], groups[b]])
+                        groups.pop(b)
+                        merged = True
+                        break
+                if merged:
+                    break
+        out = [(flat[g], pts[g]) for g in groups if len(g) >= cfg.min_object_points]
         out.sort(key=lambda c: -len(c[1]))
         return out
 
