@@ -114,6 +114,7 @@ def test_data_config_and_perturbation() -> None:
     a = EvaluatorDataConfig(instances_per_category=10)
     b = EvaluatorDataConfig(instances_per_category=99)
     assert data_key(a) == data_key(b)  # more instances extend the same cache
+    assert data_key(a) == data_key(EvaluatorDataConfig(categories=("mug",)))  # so do categories
     assert data_key(a) != data_key(EvaluatorDataConfig(grasps_per_instance=7))
     T = np.repeat(np.eye(4)[None], 100, 0)
     P = perturb_poses(T, np.random.default_rng(0), (0.01, 0.03), (10.0, 30.0))

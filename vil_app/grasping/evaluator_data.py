@@ -43,9 +43,11 @@ class EvaluatorDataConfig:
 
 
 def data_key(cfg: EvaluatorDataConfig) -> str:
-    """Short hash of everything that changes the labels (not the instance count)."""
+    """Short hash of everything that changes the labels (not the categories or the instance
+    count: each instance's file depends only on its category, index and the rest)."""
     d = to_dict(cfg)
     d.pop("instances_per_category")
+    d.pop("categories")
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:10]
 
 
@@ -155,4 +157,5 @@ if __name__ == "__main__":
     import sys
 
     n = int(sys.argv[1]) if len(sys.argv) > 1 else EvaluatorDataConfig.instances_per_category
-    generate_evaluator_data(EvaluatorDataConfig(instances_per_category=n), workers=1)
+    cats = tuple(sys.argv[2].split(",")) if len(sys.argv) > 2 else EvaluatorDataConfig.categories
+    generate_evaluator_data(EvaluatorDataConfig(categories=cats, instances_per_category=n), workers=1)
