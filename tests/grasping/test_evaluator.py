@@ -132,3 +132,35 @@ def test_cli_registered() -> None:
     res = CliRunner().invoke(app, ["train-evaluator", "--help"])
     assert res.exit_code == 0
     assert "--ship" in res.output and "--instances" in res.output
+
+
+@pytest.mark.slow
+def test_generate_and_train_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Real grasp trials on two mug instances (cached in a temporary user cache), features from a
+    fresh MIMO field, training, and the resume: a second run runs no trial."""
+    from vil_app.grasping.antipodal import AntipodalConfig
+    from vil_app.grasping.evaluator import train_evaluator
+    from vil_app.grasping.evaluator_data import data_dir, load_evaluator_data
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    torch.manual_seed(0)
+    field = MimoField(MimoNet(ModelConfig()), "mug", "mimo4")
+    dcfg = EvaluatorDataConfig(categories=("mug",), instances_per_category=2, grasps_per_instance=8,
+                               sampler=AntipodalConfig(n_candidates=16, n_surface_points=300, max_rounds=4))
+    tcfg = EvaluatorTrainConfig(net=EvaluatorNetConfig(reduce_dim=4, hidden=(16,)), epochs=3, holdout_every=2, n_points=400)
+    hand = load_hand()
+    res = train_evaluator(dcfg, tcfg, {"mug": field}, hand.keypoints, generate=True)
+    d = data_dir(dcfg)
+    assert str(d).startswith(str(tmp_path))
+    assert sorted(p.name for p in d.glob("mug_*.npz")) == ["mug_0000.npz", "mug_0001.npz"]
+    data = load_evaluator_data(dcfg)
+    assert len(data.labels) == 16 and set(data.reasons) <= {
+        "success", "collision_at_approach", "no_contact", "slipped_during_lift", "dropped_during_shake", "dropped_during_hold"}
+    assert res.metrics["n_train"] == 8 and res.metrics["n_holdout"] == 8
+    assert len(list((d / "features").glob("*.npz"))) == 2
+    before = {p: p.stat().st_mtime_ns for p in d.glob("mug_*.npz")}
+    again = train_evaluator(dcfg, tcfg, {"mug": field}, hand.keypoints, generate=True)
+    assert {p: p.stat().st_mtime_ns for p in d.glob("mug_*.npz")} == before
+    np.testing.assert_allclose(again.metrics["train_auc"], res.metrics["train_auc"])
+    with pytest.raises(VilError, match="no MIMO field"):
+        train_evaluator(dcfg, tcfg, {}, hand.keypoints, generate=False)

@@ -24,24 +24,12 @@ def register(app: typer.Typer) -> None:
         """Train the grasp evaluation network (held-out AUC and accuracy are printed)."""
         import time
 
-        import numpy as np
         from rich.console import Console
         from rich.table import Table
 
-        from vil_app.errors import VilError
-        from vil_app.grasping.evaluator import (
-            EVALUATOR_WEIGHTS,
-            EvaluatorTrainConfig,
-            build_features,
-            model_card,
-            train_on_features,
-        )
-        from vil_app.grasping.evaluator_data import (
-            EvaluatorDataConfig,
-            data_dir,
-            generate_evaluator_data,
-            load_evaluator_data,
-        )
+        from vil_app.grasping.evaluator import EVALUATOR_WEIGHTS, EvaluatorTrainConfig, model_card
+        from vil_app.grasping.evaluator import train_evaluator as run_training
+        from vil_app.grasping.evaluator_data import EvaluatorDataConfig
         from vil_app.grasping.hand_model import load_hand
         from vil_app.io import atomic_write_text
         from vil_app.mimo.field import load_mimo
@@ -51,31 +39,19 @@ def register(app: typer.Typer) -> None:
         t0 = time.perf_counter()
         cats = tuple(c.strip() for c in categories.split(",") if c.strip())
         dcfg = EvaluatorDataConfig(categories=cats, instances_per_category=instances, seed=seed)
-        fields = {c: load_mimo(c, variant) for c in cats}  # fail early if weights are missing
-        if generate:
-            generate_evaluator_data(dcfg, workers=workers)
-        data = load_evaluator_data(dcfg)
-        if len(data.labels) == 0:
-            raise VilError(f"no cached grasp trials in {data_dir(dcfg)}; run with --generate")
         tcfg = EvaluatorTrainConfig(epochs=epochs, seed=seed)
-        hand = load_hand()
-        feat_cache = data_dir(dcfg) / "features"
-        feat_cache.mkdir(parents=True, exist_ok=True)
-        feats = build_features(data, fields, hand.keypoints, tcfg.n_points, seed, cache=feat_cache)
-        holdout = data.indices % tcfg.holdout_every == 0
-        result = train_on_features(feats, data.labels, holdout, hand.keypoints, tcfg, log=True)
+        fields = {c: load_mimo(c, variant) for c in cats}  # fail early if weights are missing
+        result = run_training(dcfg, tcfg, fields, load_hand().keypoints, generate=generate, workers=workers, log=True)
         seconds = time.perf_counter() - t0
-        n_by_cat = {c: int((data.categories == c).sum()) for c in cats}
-        result.evaluator.meta.update({"variant": variant, "categories": list(cats), "n_by_category": n_by_cat})
+        n_by_cat = result.evaluator.meta["n_by_category"]
 
         table = Table(title="grasp evaluator (held-out instances)")
         table.add_column("metric")
         table.add_column("value", justify="right")
         for k, v in result.metrics.items():
             table.add_row(k, f"{v:.4f}" if isinstance(v, float) else str(v))
-        for c in cats:
-            m = holdout & (data.categories == c)
-            table.add_row(f"held-out grasps {c}", f"{int(m.sum())} ({float(data.labels[m].mean()) if m.any() else np.nan:.2f} succ.)")
+        for c, n in result.evaluator.meta["holdout_by_category"].items():
+            table.add_row(f"held-out grasps {c}", str(n))
         console.print(table)
 
         target = EVALUATOR_WEIGHTS.parent if ship else (out or cache_dir("evaluator") / "runs")

@@ -316,6 +316,41 @@ def build_features(data, fields: dict, keypoints: np.ndarray, n_points: int, see
     return out
 
 
+def train_evaluator(
+    data_cfg,  # type: ignore[no-untyped-def]
+    train_cfg: EvaluatorTrainConfig,
+    fields: dict,
+    keypoints: np.ndarray,
+    generate: bool = True,
+    workers: int = 1,
+    log: bool = False,
+) -> EvaluatorTraining:
+    """The whole ``train-evaluator`` job: run the missing grasp trials (cached, resumable),
+    compute (cached) MIMO features with each category's field, train, report held-out metrics.
+    ``fields`` maps every category of ``data_cfg`` to its (frozen) MIMO field."""
+    from vil_app.grasping.evaluator_data import data_dir, generate_evaluator_data, load_evaluator_data
+
+    missing = [c for c in data_cfg.categories if c not in fields]
+    if missing:
+        raise VilError(f"no MIMO field given for categories {missing}")
+    if generate:
+        generate_evaluator_data(data_cfg, workers=workers, log=log)
+    data = load_evaluator_data(data_cfg)
+    if len(data.labels) == 0:
+        raise VilError(f"no cached grasp trials in {data_dir(data_cfg)}; generate them first")
+    cache = data_dir(data_cfg) / "features"
+    cache.mkdir(parents=True, exist_ok=True)
+    feats = build_features(data, fields, keypoints, train_cfg.n_points, train_cfg.seed, cache=cache)
+    holdout = data.indices % train_cfg.holdout_every == 0
+    result = train_on_features(feats, data.labels, holdout, keypoints, train_cfg, log=log)
+    n_by_cat = {c: int((data.categories == c).sum()) for c in data_cfg.categories}
+    held = {c: int((holdout & (data.categories == c)).sum()) for c in data_cfg.categories}
+    variants = sorted({getattr(f, "variant", "") for f in fields.values()})
+    result.evaluator.meta.update({"variant": ",".join(variants), "categories": list(data_cfg.categories),
+                                  "n_by_category": n_by_cat, "holdout_by_category": held})
+    return result
+
+
 def model_card(metrics: dict, train_cfg: EvaluatorTrainConfig, data_cfg, n_by_category: dict, variant: str,  # type: ignore[no-untyped-def]
                seconds: float) -> str:
     """Markdown model card of a trained evaluator."""
