@@ -715,7 +715,7 @@
   <joint name="right_hand_mount" type="fixed">
     <parent link="right_wrist_2"/>
     <child link="right_palm"/>
-    <origin xyz="0 0.015 -0.1" rpy="-1.5708 0 0"/>
+    <origin xyz="0 0.04 -0.1" rpy="-1.5708 0 0"/>
   </joint>
   <joint name="HandR_Index_1" type="revolute">
     <parent link="right_palm"/>
@@ -908,7 +908,7 @@
   <joint name="left_hand_mount" type="fixed">
     <parent link="left_wrist_2"/>
     <child link="left_palm"/>
-    <origin xyz="0 -0.015 -0.1" rpy="-1.5708 0 -3.14159"/>
+    <origin xyz="0 -0.04 -0.1" rpy="-1.5708 0 -3.14159"/>
   </joint>
   <joint name="HandL_Index_1" type="revolute">
     <parent link="left_palm"/>

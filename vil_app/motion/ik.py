@@ -122,14 +122,19 @@ class ArmKinematics:
         q_seed: np.ndarray | None = None,
         rng: np.random.Generator | None = None,
         cfg: IKConfig = IKConfig(),
+        n_solutions: int = 1,
     ) -> IKResult:
-        """Joint values reaching ``T_base_palm``: the seed first, then random restarts; the first
-        start within tolerance wins (else the best one, flagged ``unreachable``)."""
+        """Joint values reaching ``T_base_palm``: the seed first, then random restarts. If the
+        seed start converges it wins; otherwise up to ``n_solutions`` converged restarts are
+        collected and the one closest to the seed (in joint space) is returned, so consecutive
+        waypoints do not jump between IK branches. If none converges, the best start is
+        returned flagged ``unreachable``."""
         rng = np.random.default_rng(0) if rng is None else rng
         target = pin.SE3(np.asarray(T_base_palm, dtype=np.float64))
         starts = [np.asarray(q_seed, dtype=np.float64)] if q_seed is not None else [self.home()]
         best: tuple[float, np.ndarray, float, float, int] | None = None
         total_it = 0
+        found: list[tuple[np.ndarray, float, float]] = []
         for k in range(cfg.restarts + 1):
             q0 = starts[0] if k == 0 else self.random_q(rng)
             q, pe, re, it = self._solve_from(target, q0, cfg)
@@ -138,7 +143,14 @@ class ArmKinematics:
             if best is None or score < best[0]:
                 best = (score, q, pe, re, total_it)
             if pe < cfg.pos_tolerance * 2 and re < cfg.rot_tolerance_deg * 2:
-                return IKResult(True, q, pe, re, "ok", total_it)
+                if k == 0:
+                    return IKResult(True, q, pe, re, "ok", total_it)
+                found.append((q, pe, re))
+                if len(found) >= n_solutions:
+                    break
+        if found:
+            q, pe, re = min(found, key=lambda f: float(np.linalg.norm(f[0] - starts[0])))
+            return IKResult(True, q, pe, re, "ok", total_it)
         assert best is not None
         return IKResult(False, best[1], best[2], best[3], "unreachable", total_it)
 

@@ -92,6 +92,9 @@ class BodySpec:
     neck_pitch_limit: float = 0.8  # *
     head_size: tuple[float, float, float] = (0.2, 0.22, 0.18)
     camera_xyz: tuple[float, float, float] = (0.1, 0.0, 0.06)  # from the neck pitch axis
+    # the forearm/wrist axis runs this far behind the palm surface (hand -z), so that the wrist
+    # and forearm shapes (radius <= 0.038) stay behind the palm and do not touch a grasped object
+    arm_axis_below_palm: float = 0.04
 
 
 BODY = BodySpec()
@@ -338,7 +341,7 @@ def body_links_joints(b: BodySpec = BODY) -> tuple[list[Link], list[Joint]]:
         y_h = np.array([0, 0, -1.0])
         z_h = np.array([0, -m, 0.0])
         R = _rot_cols(np.cross(y_h, z_h), y_h, z_h)
-        pos = R @ (-np.array([0.0, HAND.wrist_y, HAND.wrist_z]))
+        pos = R @ (-np.array([0.0, HAND.wrist_y, -b.arm_axis_below_palm]))
         hl, hj = hand_links_joints(side, f"Hand{S}_", f"{side}_palm")
         links += hl
         joints.append(Joint(f"{side}_hand_mount", "fixed", f"{side}_wrist_2", f"{side}_palm", tuple(pos), _rpy(R)))

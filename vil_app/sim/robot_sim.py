@@ -145,6 +145,14 @@ class RobotSim:
         z = self.table_top - float(obj.mesh.bounds[0, 2]) + 0.001
         return self.add_object(obj, make_T(rotvec_to_matrix([0.0, 0.0, yaw]), [x, y, z]), name)
 
+    def objects_top(self) -> float:
+        """Highest point of all objects (world z), or the table top if there are none."""
+        tops = [self.table_top]
+        for obj, entity in self.objects.values():
+            v = np.asarray(obj.mesh.vertices) @ T_from_pose(entity.pose)[:3, :3].T + T_from_pose(entity.pose)[:3, 3]
+            tops.append(float(v[:, 2].max()))
+        return max(tops)
+
     def object_pose(self, name: str) -> np.ndarray:
         return T_from_pose(self.objects[name][1].pose)
 
@@ -211,7 +219,7 @@ class RobotSim:
         out = []
         for k, T in enumerate(T_world_hands):
             T_base = invert_T(T_world_base) @ np.asarray(T, dtype=np.float64)
-            res = arm.ik(T_base, q_seed, self.rng, ik_cfg)
+            res = arm.ik(T_base, q_seed, self.rng, ik_cfg, n_solutions=8)
             if not res.success:
                 raise VilError(
                     f"waypoint {k} of the {side} hand is unreachable (IK error {res.pos_error * 1000:.0f} mm, "
@@ -274,13 +282,15 @@ class RobotSim:
         pregrasp_offset: float = 0.1,
         lift: float = 0.15,
         preshape_thumb: float = 0.35,
+        clearance: float = 0.2,
     ) -> None:
         """Above -> pre-grasp -> approach -> close -> lift, for a grasp pose in the world frame
         (e.g. estimated from perception). VilError if a waypoint is out of reach."""
         T_grasp = np.asarray(T_world_grasp, dtype=np.float64)
         T_pre = T_grasp @ make_T(t=[0.0, 0.0, -pregrasp_offset])
+        # no collision-aware planner: come down from above all objects
         T_above = T_pre.copy()
-        T_above[2, 3] += 0.15  # no collision-aware planner: come from above the objects
+        T_above[2, 3] = max(T_pre[2, 3] + 0.15, self.objects_top() + clearance)
         T_lift = T_grasp.copy()
         T_lift[2, 3] += lift
         self.set_hand(side, 0.0, preshape_thumb, 0.3)
@@ -325,3 +335,93 @@ class RobotSim:
             if object_name in names and any(n.startswith(prefix) or n == self.robot.palm_links[side] for n in names):
                 return True
         return False
+
+    # ---- rearrangement with the robot ----------------------------------------------------------
+    def carry_object_to(
+        self,
+        side: str,
+        object_name: str,
+        T_world_object_goal: np.ndarray,
+        via_height: float = 0.12,
+        durations: tuple[float, float, float] = (1.0, 1.5, 1.0),
+        n_interp: int = 4,
+    ) -> TrackingResult:
+        """Move a held object to ``T_world_object_goal``: up to a travel height (``via_height``
+        above the goal, or the current height if higher), across above the goal, down.
+        Hand poses follow from the object's current pose in the hand; orientation is
+        interpolated (slerp) along the way, ``n_interp`` IK waypoints per segment."""
+        from scipy.spatial.transform import Rotation, Slerp
+
+        T_palm = self.link_pose(self.robot.palm_links[side])
+        T_obj_palm = invert_T(self.object_pose(object_name)) @ T_palm
+        T_goal = np.asarray(T_world_object_goal, dtype=np.float64) @ T_obj_palm
+        height = max(T_palm[2, 3], T_goal[2, 3] + via_height)  # travel height
+        T_up = T_palm.copy()
+        T_up[2, 3] = height
+        T_via = T_goal.copy()
+        T_via[2, 3] = height
+        poses: list[np.ndarray] = []
+        times: list[float] = []
+        for (A, B), dur in zip([(T_palm, T_up), (T_up, T_via), (T_via, T_goal)], durations):
+            slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([A[:3, :3], B[:3, :3]])))
+            for k in range(1, n_interp + 1):
+                u = k / n_interp
+                poses.append(make_T(slerp([u]).as_matrix()[0], A[:3, 3] + (B[:3, 3] - A[:3, 3]) * u))
+                times.append(dur / n_interp)
+        return self.execute_hand_poses(side, poses, times)
+
+    def place_object(
+        self,
+        side: str,
+        object_name: str,
+        T_world_object_goal: np.ndarray,
+        above: float = 0.03,
+        press: float = 0.01,
+        max_descent: float = 0.08,
+    ) -> None:
+        """Carry the object to ``above`` m over the goal, lower it until it touches something
+        (then ``press`` further), open the hand, retreat and let it settle."""
+        T_pre = np.asarray(T_world_object_goal, dtype=np.float64).copy()
+        T_pre[2, 3] += above
+        self.carry_object_to(side, object_name, T_pre)
+        self.settle(0.3)
+        T = self.link_pose(self.robot.palm_links[side])
+        touched = None
+        depth = 0.0
+        step = 0.004
+        while depth < max_descent:
+            if touched is None and self._object_touches_support(object_name):
+                touched = depth
+            if touched is not None and depth >= touched + press:
+                break
+            depth += step
+            T_d = T.copy()
+            T_d[2, 3] -= depth
+            self.execute_hand_poses(side, [T_d], [0.08])
+        self.settle(0.3)
+        self.release(side)
+        self.settle(1.0)
+
+    def _object_touches_support(self, object_name: str) -> bool:
+        hand_prefixes = ("HandR_", "HandL_")
+        for c in self.scene.get_contacts():
+            names = [b.entity.name for b in c.bodies]
+            if object_name not in names:
+                continue
+            other = names[1] if names[0] == object_name else names[0]
+            if other.startswith(hand_prefixes) or other.endswith("_palm"):
+                continue
+            if any(p.separation < 1e-3 for p in c.points):
+                return True
+        return False
+
+    def check_task(self, kind: str, source: str, target: str, source_trajectory: np.ndarray | None = None) -> object:
+        """``check_pour`` / ``check_place`` on the current poses of two scene objects."""
+        from vil_app.sim.rearrange import check_place, check_pour
+
+        src_obj, tgt_obj = self.objects[source][0], self.objects[target][0]
+        if kind == "pour":
+            return check_pour(src_obj, tgt_obj, self.object_pose(source), self.object_pose(target))
+        if kind == "place":
+            return check_place(src_obj, tgt_obj, self.object_pose(source), self.object_pose(target), source_trajectory)
+        raise VilError(f"unknown task kind {kind!r}; known: pour, place")
