@@ -33,7 +33,12 @@ def register(app: typer.Typer) -> None:
         from vil_app.errors import VilError
         from vil_app.objects import get_category
         from vil_app.sim.grasp_trial import run_grasp_trial
-        from vil_app.sim.reference_grasps import mug_handle_grasp, mug_rim_grasp, offset_grasp, rotated_about_approach
+        from vil_app.sim.reference_grasps import (
+            mug_handle_grasp,
+            mug_rim_grasp,
+            offset_grasp,
+            rotated_about_approach,
+        )
         from vil_app.sim.viz import log_grasp_trial
         from vil_app.viz.core import close_recording, open_recording
 
