@@ -19,7 +19,6 @@ import torch
 import trimesh
 import yaml
 
-from vil_app.config import to_dict
 from vil_app.errors import VilError
 from vil_app.pipeline.demo_scene import DemoLayout, demo_layout, demo_stage_paths, demo_trial_scene
 from vil_app.pipeline.trial_scene import TrialSceneConfig
@@ -29,15 +28,13 @@ CFG = TrialSceneConfig()
 TABLE = RobotSceneConfig()
 
 
-def _untrained_weights(folder: Path, category: str) -> Path:
+def _untrained_field(category: str):  # type: ignore[no-untyped-def]
+    """A real MIMO network, untrained (seeded): its reconstructions are blobs around the cloud."""
+    from vil_app.mimo.field import MimoField
     from vil_app.mimo.model import MimoNet, ModelConfig
 
     torch.manual_seed(0)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{category}_mimo4.pt"
-    torch.save({"config": {"model": to_dict(ModelConfig()), "data": {"category": category}},
-                "state": MimoNet(ModelConfig()).state_dict(), "meta": {}}, path)
-    return path
+    return MimoField(MimoNet(ModelConfig()), category, "mimo4")
 
 
 def _write_skill_yaml(skill: Path, demo: Path) -> None:
@@ -50,7 +47,7 @@ def _write_skill_yaml(skill: Path, demo: Path) -> None:
 def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     from vil_app.demo.format import load_demo
     from vil_app.demo.synth import SynthConfig, generate_demo
-    from vil_app.mimo.field import MiseConfig, load_field_file
+    from vil_app.mimo.field import MiseConfig
     from vil_app.perception.config import PerceptionConfig
     from vil_app.perception.stage import perceive
     from vil_app.pipeline.learn import ReconstructionConfig, reconstruct_demo
@@ -62,7 +59,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     skill = root / "skill"
     perc, recon = demo_stage_paths(skill, 0)
     dem.save(perc)
-    fields = [load_field_file(_untrained_weights(root / "weights", c)) for c in ("mug", "bowl")]
+    fields = [_untrained_field(c) for c in ("mug", "bowl")]
     rec = reconstruct_demo(dem, fields[0], fields[1], ReconstructionConfig(n_points=300, mise=MiseConfig(resolution_0=8)), 0)
     recon.mkdir(parents=True)
     rec.save(recon)
@@ -245,3 +242,35 @@ def test_missing_demo_stages_say_how_to_fix(tmp_path: Path) -> None:
         demo_trial_scene(tmp_path / "skill")
     with pytest.raises(VilError, match="1 demo"):
         demo_trial_scene(tmp_path / "skill", demo_index=1)
+
+
+def test_a_layout_too_wide_for_the_source_region_is_shifted_as_a_whole() -> None:
+    from vil_app.pipeline.demo_scene import _shift
+
+    # the target 50 cm right of the source: the source cannot reach its region (y -0.34..-0.14)
+    # without the target leaving the table (y >= -0.58 with the 2 cm margin)
+    src, tgt = np.array([0.0, 0.0]), np.array([0.0, -0.5])
+    lo, hi = np.array([-0.05, -0.55]), np.array([0.05, 0.05])
+    t, notes = _shift(src, tgt, lo, hi, CFG, TABLE, 0.02)
+    assert "shifted as a whole" in notes["shift_y"]
+    assert t[1] == pytest.approx(-0.03)
+    assert CFG.source_region[0] <= t[0] <= CFG.source_region[1]
+    assert notes["shift_x"] == "source and target in their regions"
+    with pytest.raises(VilError, match="does not fit on the robot's table"):
+        _shift(src, tgt, np.array([-0.05, -1.2]), hi, CFG, TABLE, 0.02)
+
+
+@pytest.mark.slow
+def test_overlapping_reconstructions_are_refused(world: dict[str, Path]) -> None:
+    from vil_app.demo.ground_truth import load_ground_truth
+
+    gt = load_ground_truth(world["demo"])
+    bad = world["root"] / "overlap_skill"
+    shutil.copytree(world["gt_skill"], bad)
+    m = gt.target.mesh.copy()
+    r = 0.5 * float(m.extents[0])
+    m.apply_transform(gt.T_world_source[0] @ np.array(  # the bowl's wall through the mug's body
+        [[1, 0, 0, r], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]))
+    m.export(demo_stage_paths(bad, 0)[1] / "target_mesh.ply")
+    with pytest.raises(VilError, match="overlap"):
+        demo_trial_scene(bad)

@@ -60,6 +60,9 @@ class DemoSceneConfig:
     """Minimum distance (m) of every object from the robot table's edges."""
     drop_height: float = 0.001
     """The objects' lowest point this far above the table top (as random trial scenes)."""
+    max_overlap: float = 0.02
+    """Largest shared volume of the two reconstructions (fraction of the smaller) tolerated;
+    physics pushes such small overlaps apart."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,7 +109,7 @@ def _load_demo_stages(skill_dir: Path, demo_index: int, meta: dict) -> tuple[Dem
                                                                              trimesh.Trimesh]:
     demos = list(meta["demos"])
     if not 0 <= demo_index < len(demos):
-        raise VilError(f"{skill_dir} was learned from {len(demos)} demo(s); --demo-index {demo_index} is not one "
+        raise VilError(f"{skill_dir} was learned from {len(demos)} demo(s); demo index {demo_index} is not one "
                        f"of 0..{len(demos) - 1}")
     perc, recon = demo_stage_paths(skill_dir, demo_index)
     need = [perc / "demonstration.yaml", perc / "arrays.npz", recon / "source_mesh.ply", recon / "target_mesh.ply"]
@@ -274,6 +277,17 @@ def _shift(src_xy: np.ndarray, tgt_xy: np.ndarray, lo_xy: np.ndarray, hi_xy: np.
     return t, notes
 
 
+def _overlap(a: trimesh.Trimesh, T_a: np.ndarray, b: trimesh.Trimesh, T_b: np.ndarray) -> float:
+    """Volume shared by the two placed meshes, as a fraction of the smaller one's volume."""
+    from vil_app.objects.procedural import trimesh_to_manifold
+
+    ma, mb = a.copy(), b.copy()
+    ma.apply_transform(T_a)
+    mb.apply_transform(T_b)
+    shared = (trimesh_to_manifold(ma) ^ trimesh_to_manifold(mb)).volume()
+    return float(shared / min(a.volume, b.volume))
+
+
 def demo_layout(skill_dir: str | Path, demo_index: int = 0, cfg: TrialSceneConfig | None = None,
                 scene_cfg: DemoSceneConfig = DemoSceneConfig(),
                 robot_scene: RobotSceneConfig | None = None) -> DemoLayout:
@@ -308,6 +322,11 @@ def demo_layout(skill_dir: str | Path, demo_index: int = 0, cfg: TrialSceneConfi
         return T
 
     T_ws, T_wt_ = place(T_rs), place(T_rt)
+    shared = _overlap(src.mesh, T_ws, tgt.mesh, T_wt_)
+    if shared > scene_cfg.max_overlap:
+        raise VilError(f"the demo's reconstructed source and target overlap ({100 * shared:.0f} % of the smaller "
+                       "one's volume) where they stood; the demo's objects were segmented or reconstructed "
+                       f"wrongly (see mimo/demo_{demo_index} in learn.rrd); use --scene random")
     notes.update({
         "demo": str(meta["demos"][demo_index]),
         "view_yaw_deg": f"{np.degrees(view_yaw):.1f}",
