@@ -41,10 +41,12 @@ def test_depth_missing_in_most_frames(small_demo: Path, tmp_path: Path) -> None:
 
 def test_no_hand(small_demo: Path, tmp_path: Path) -> None:
     d = _copy(small_demo, tmp_path / "demo")
+    from scipy import ndimage
+
     seg = np.load(small_demo / GT_DIR / "seg.npz")["seg"]
     for i, p in enumerate(sorted((d / "rgb").iterdir())):
         a = np.asarray(Image.open(p)).copy()
-        a[seg[i] == 4] = (90, 90, 95)
+        a[ndimage.binary_dilation(seg[i] == 4, iterations=2)] = (90, 90, 95)  # no skin in the video
         Image.fromarray(a).save(p)
     code, msg = _run(d, tmp_path / "out")
     assert code != 0 and "no hand found" in msg and "frames" in msg

@@ -45,14 +45,18 @@ class HandConfig:
     """Darker pixels (sum of R, G, B) are not classified."""
     min_height_m: float = 0.015
     """Hand pixels must lie this far above the table plane."""
-    min_pixels: int = 40
-    """Fewer hand pixels than this: the hand counts as not visible in the frame."""
+    min_pixels: int = 120
+    """Fewer hand/arm pixels than this: the hand counts as not visible in the frame."""
     min_confidence: float = 0.5
     """Below this confidence a frame's fit is not used (and tracking re-initialises)."""
     model_mask_m: float = 0.006
     """Pixels this close to the fitted hand surface are hand pixels too (not object)."""
     reinit_after_missing: int = 3
     reinit_every: int = 4
+    recheck_every: int = 15
+    """Every this many frames a fresh initialisation competes with the tracked hand; it replaces
+    it when its loss is below ``recheck_ratio`` times the tracked one."""
+    recheck_ratio: float = 0.7
     """While tracking, a fresh initialisation is tried at most every this many frames."""
     """Frames without a usable fit after which the next fit starts fresh."""
     fit: FitConfig = field(default_factory=FitConfig)
@@ -150,7 +154,8 @@ class FitHandEstimator:
         _, _, arm_dir, touches = arm_axis(mask, obs.points_world)
         cands = initial_states(pts, arm_dir, fc.init_rolls, self.side, self.fitter.dims, both_directions=not touches)
         coarse = self.fitter.observation(pts, mask, obs.depth, obs.K, obs.T_world_cam, dist, fc.init_points)
-        fits = self.fitter.fit_rgbd(cands, coarse, fc.init_iterations, temporal=False, rigid_only=True)
+        fits = self.fitter.fit_rgbd(cands, coarse, fc.init_iterations, temporal=False, rigid_only=True, scale=fc.coarse_scale)
+        fits = self.fitter.fit_rgbd(fits, coarse, 0, temporal=False)  # rank at the fine scale
         fits = sorted(fits, key=lambda s: s.loss)[: fc.init_keep]
         fits = self.fitter.fit_rgbd(fits, ob, fc.init_iterations, temporal=False)
         return min(fits, key=lambda s: s.loss)
@@ -179,10 +184,12 @@ class FitHandEstimator:
             start = min(coarse, key=lambda s: s.loss)
             state = self.fitter.fit_rgbd([start], ob, fc.iterations, temporal=True)[0]
             self.since_fresh += 1
-            if _score(state) < self.cfg.min_confidence and self.since_fresh >= self.cfg.reinit_every:
+            low = _score(state) < self.cfg.min_confidence and self.since_fresh >= self.cfg.reinit_every
+            if low or self.since_fresh >= self.cfg.recheck_every:
                 fresh = self._fresh(obs, pts, mask, dist, ob)
                 self.since_fresh = 0
-                if _score(fresh) > _score(state):
+                a, b = self.fitter.fit_rgbd([state, fresh], ob, 0, temporal=False)
+                if b.loss < a.loss * self.cfg.recheck_ratio:
                     state = fresh
         else:
             state = self._fresh(obs, pts, mask, dist, ob)

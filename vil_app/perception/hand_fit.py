@@ -42,13 +42,13 @@ class FitConfig:
 
     iterations: int = 6
     """Levenberg-Marquardt iterations per frame when tracking (warm start)."""
-    init_iterations: int = 14
+    init_iterations: int = 10
     """Iterations of a fresh initialisation (all candidates in one batch)."""
-    init_rolls: int = 8
+    init_rolls: int = 6
     """Rolls about the arm axis tried when (re-)initialising (times two arm directions); each is
     first fitted as a rigid hand on ``init_points`` points, the best ``init_keep`` in full."""
     init_points: int = 100
-    init_keep: int = 3
+    init_keep: int = 4
     max_points: int = 250
     """Observed hand points used per frame (evenly subsampled)."""
     data_scale_m: float = 0.006
@@ -66,6 +66,8 @@ class FitConfig:
     joint_prior_rad: float = 1.5
     """Pull of each joint towards a relaxed open hand (std, radians)."""
     forearm_limit_rad: float = 2.6
+    w_tip: float = 0.15
+    """Weight of 'the observed hand reaches no farther along the arm than the model'."""
     forearm_weight: float = 0.3
     """Weight of points explained by the forearm (the hand matters; the arm is most points)."""
     thumb_down_limit: float = 0.75
@@ -174,7 +176,7 @@ class HandFitter:
         self.side = side
         self.dims = dims
         self.cfg = cfg
-        dt = torch.float64
+        dt = torch.float32
         self.dt = dt
         self.radii = torch.as_tensor(hh.segment_radii(dims), dtype=dt)
         self.bone_a = torch.as_tensor([a for a, _ in BONES])
@@ -287,7 +289,13 @@ class HandFitter:
         # (nearly) straight down (beyond pronation); breaks the palm-front/back ambiguity
         xs = R[:, :, 0] * self.mirror[0]
         r_pro = torch.relu(-xs[:, 2:3] - cfg.thumb_down_limit) * cfg.w_thumb_down
-        return torch.cat([r_data, r_sil, r_pro, self._residuals_prior(th, prior)], -1)
+        # the observed hand must not reach farther from the elbow than the model's hand does
+        a = -fdir
+        obs_tip = torch.quantile(obs.P @ a.T, 0.98, dim=0)
+        bones = kp[:, self.bone_b]
+        model_tip = ((bones * a[:, None]).sum(-1) + self.radii[None]).max(-1).values
+        r_tip = (torch.relu(obs_tip - model_tip) / cfg.data_scale_m * cfg.w_tip)[:, None]
+        return torch.cat([r_data, r_sil, r_pro, r_tip, self._residuals_prior(th, prior)], -1)
 
     def _residuals_prior(self, th: torch.Tensor, prior: torch.Tensor | None) -> torch.Tensor:
         cfg = self.cfg
@@ -474,7 +482,8 @@ def forearm_angles_for(R_world_wrist: np.ndarray, d_world: np.ndarray, side: hh.
 
 
 def initial_states(points: np.ndarray, axis: np.ndarray, n_rolls: int, side: hh.HandSide,
-                   dims: hh.HandDimensions, both_directions: bool = True) -> list[HandState]:
+                   dims: hh.HandDimensions, both_directions: bool = True,
+                   wrist_offsets: tuple[float, ...] = (0.11, 0.15, 0.19)) -> list[HandState]:
     """Candidate hand states for a fresh start from the hand/arm points and their principal
     ``axis``: for each direction of the axis, the hand is the end part (points within 16 cm of
     the far end), its own principal axis gives the finger direction +y, the wrist sits 15 cm
@@ -494,15 +503,15 @@ def initial_states(points: np.ndarray, axis: np.ndarray, n_rolls: int, side: hh.
             ch = H.mean(0)
             _, _, vt = np.linalg.svd(H - ch, full_matrices=False)
             y = vt[0] if vt[0] @ ax > 0 else -vt[0]
-        wrist = tip - 0.15 * dims.scale * y
         rest = P[dist_tip > 0.22 * dims.scale]
-        fdir = (rest.mean(0) - wrist) if len(rest) >= 10 else -y
-        fdir = fdir / max(np.linalg.norm(fdir), 1e-9)
         ref = np.array([0.0, 0.0, 1.0]) if abs(y[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
         x0 = np.cross(y, ref)
         x0 /= np.linalg.norm(x0)
         z0 = np.cross(x0, y)
-        for k in range(n_rolls):
+        for k, off in ((k, off) for off in wrist_offsets for k in range(n_rolls)):
+            wrist = tip - off * dims.scale * y
+            fdir = (rest.mean(0) - wrist) if len(rest) >= 10 else -y
+            fdir = fdir / max(np.linalg.norm(fdir), 1e-9)
             a = 2 * np.pi * k / n_rolls
             x = np.cos(a) * x0 + np.sin(a) * z0
             z = np.cross(x, y)
