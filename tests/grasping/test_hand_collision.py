@@ -69,7 +69,7 @@ def test_spheres_fill_box() -> None:
         u = rng.normal(size=(50, 3))
         pts = ci + ri * 0.999 * u / np.linalg.norm(u, axis=1, keepdims=True)
         assert box_contains(box, pts, margin=-1e-9).all()
-    hx, hy = box.half_extents[:2] - box.half_extents[2]
+    hx, hy = box.half_extents[:2] - r[0]
     front = np.array([[x, y, 0.0] for x in np.linspace(-hx, hx, 9) for y in np.linspace(-hy, hy, 9)])
     gap = np.min(np.linalg.norm(front[:, None] - c[None], axis=2) - r[None], axis=1)
     assert gap.max() < 0.0015

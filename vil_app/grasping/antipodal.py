@@ -49,7 +49,7 @@ class AntipodalConfig:
     width_margin: float = 0.004  # the width must be below aperture - margin
     collision: CollisionConfig = CollisionConfig()
     pregrasp_distance: float = 0.08  # the approach starts this far back along -z (m), as the sim trial
-    approach_steps: int = 0  # poses checked along the approach (0: one per half sphere radius)
+    approach_steps: int = 0  # poses checked along the approach (0: one per sphere radius travelled)
     min_closing_points: int = 3  # object surface points needed inside the closing region
     min_depth: float = 0.008  # grasp centre this far in front of the palm at the deepest (m)
     max_approach_z: float = 1.0  # largest object-frame z of the approach axis (< 1 drops grasps from below)

@@ -1,9 +1,10 @@
 """Open-hand vs. object collision tests, fast enough for thousands of candidate poses.
 
 The hand's collision boxes (from hand.yaml) are filled with inscribed spheres (radius = the
-box's smallest half extent, centres on a grid spaced half a radius apart, so a box face is
-reproduced to about 0.07 radius and its edges are rounded with that radius: 15 mm for the palm,
-9 mm for the fingers of the ARMAR-DE hand); the object is a signed-distance grid precomputed once from the
+box's smallest half extent, at most 1 cm: a thicker box gets several layers; centres on a grid
+spaced 0.75 radius apart, so a box face is reproduced to about 0.15 radius and its edges are
+rounded with the radius: 7.5 mm for the two palm layers, 9 mm for the fingers of the ARMAR-DE
+hand); the object is a signed-distance grid precomputed once from the
 exact mesh distance (Open3D) and read by trilinear interpolation. A sphere collides when the
 object's signed distance at its centre is below its radius minus ``tolerance``.
 """
@@ -16,6 +17,7 @@ import numpy as np
 import trimesh
 from scipy.ndimage import map_coordinates
 
+from vil_app.geometry.se3 import invert_T
 from vil_app.grasping.hand_model import HandBox, HandGeometry, box_contains
 from vil_app.grasping.mesh_query import MeshQuery
 
@@ -24,23 +26,38 @@ from vil_app.grasping.mesh_query import MeshQuery
 class CollisionConfig:
     sdf_spacing: float = 0.002  # signed-distance grid spacing (m)
     tolerance: float = 0.001  # allowed overlap of a hand sphere with the object (m)
-    sphere_spacing: float = 0.5  # sphere centre spacing as a fraction of the sphere radius
+    sphere_spacing: float = 0.75  # sphere centre spacing as a fraction of the sphere radius
+    max_sphere_radius: float = 0.01  # thicker boxes get several layers of spheres (m)
     n_object_points: int = 4000  # object surface samples for the closing-region test
 
 
-def box_spheres(box: HandBox, spacing_ratio: float) -> tuple[np.ndarray, np.ndarray]:
-    """Inscribed spheres filling ``box``: centres (S, 3) in the hand frame, radii (S,)."""
+def box_spheres(box: HandBox, spacing_ratio: float, max_radius: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+    """Inscribed spheres filling ``box``: centres (S, 3) in the hand frame, radii (S,).
+
+    The box is cut into equal slabs along its thinnest axis so that no sphere is larger than
+    ``max_radius`` (a thick palm gets two layers, rounding its edges less); in each slab the
+    sphere centres lie on a grid spaced ``spacing_ratio`` radii apart."""
     h = box.half_extents
-    r = float(np.min(h))
+    a = int(np.argmin(h))
+    n_slabs = max(1, int(np.ceil(h[a] / max_radius - 1e-9)))
+    r = float(h[a]) / n_slabs
     step = max(r * spacing_ratio, 1e-4)
     axes = []
     for i in range(3):
+        if i == a:
+            axes.append(-h[a] + r * (2 * np.arange(n_slabs) + 1))
+            continue
         span = h[i] - r
         n = max(1, int(np.ceil(2 * span / step)) + 1) if span > 1e-9 else 1
         axes.append(np.linspace(-span, span, n) if n > 1 else np.zeros(1))
     g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     centres = g @ box.T_hand_box[:3, :3].T + box.T_hand_box[:3, 3]
     return centres, np.full(centres.shape[0], r)
+
+
+def _transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, M, 3): ``points`` (M, 3) under each of the transforms ``T`` (N, 4, 4) (BLAS matmul)."""
+    return np.matmul(points, np.swapaxes(T[:, :3, :3], 1, 2)) + T[:, None, :3, 3]
 
 
 class SdfGrid:
@@ -74,7 +91,7 @@ class HandCollisionChecker:
                  seed: int = 0, query: MeshQuery | None = None) -> None:
         self.hand = hand
         self.cfg = cfg
-        cs, rs = zip(*(box_spheres(b, cfg.sphere_spacing) for b in hand.collision_boxes))
+        cs, rs = zip(*(box_spheres(b, cfg.sphere_spacing, cfg.max_sphere_radius) for b in hand.collision_boxes))
         self.centres = np.concatenate(cs)
         self.radii = np.concatenate(rs)
         self.box_of_sphere = np.concatenate([np.full(len(c), i) for i, c in enumerate(cs)])
@@ -85,14 +102,14 @@ class HandCollisionChecker:
     def penetration(self, T_obj_hand: np.ndarray) -> np.ndarray:
         """(N,) deepest penetration (m, >= 0) of any hand sphere into the object at each pose."""
         T = np.asarray(T_obj_hand, dtype=np.float64).reshape(-1, 4, 4)
-        c = np.einsum("nij,sj->nsi", T[:, :3, :3], self.centres) + T[:, None, :3, 3]
+        c = _transform_points(T, self.centres)
         depth = self.radii[None, :] - self.sdf(c)
         return np.maximum(depth.max(axis=1), 0.0)
 
     def penetration_per_box(self, T_obj_hand: np.ndarray) -> np.ndarray:
         """(N, B) deepest penetration per hand box (order of ``hand.collision_boxes``)."""
         T = np.asarray(T_obj_hand, dtype=np.float64).reshape(-1, 4, 4)
-        c = np.einsum("nij,sj->nsi", T[:, :3, :3], self.centres) + T[:, None, :3, 3]
+        c = _transform_points(T, self.centres)
         depth = self.radii[None, :] - self.sdf(c)
         out = np.zeros((T.shape[0], len(self.hand.collision_boxes)))
         for b in range(out.shape[1]):
@@ -106,9 +123,10 @@ class HandCollisionChecker:
     def approach_collides(self, T_obj_hand: np.ndarray, pregrasp_distance: float, steps: int = 0) -> np.ndarray:
         """(N,) bool: collision at the grasp pose or on the straight approach from the pre-grasp
         pose ``pregrasp_distance`` back along the hand's -z, checked at ``steps`` + 1 poses (at
-        least one every half smallest sphere radius, so no thin wall slips between two checks)."""
+        least one per smallest sphere radius travelled, so no wall thicker than half a radius
+        slips between two checks)."""
         T = np.asarray(T_obj_hand, dtype=np.float64)
-        n = max(int(steps), int(np.ceil(pregrasp_distance / (0.5 * float(self.radii.min())))), 1)
+        n = max(int(steps), int(np.ceil(pregrasp_distance / float(self.radii.min()))), 1)
         hit = np.zeros(T.shape[0], dtype=bool)
         for f in np.linspace(0.0, 1.0, n + 1):
             live = np.nonzero(~hit)[0]
@@ -125,7 +143,6 @@ class HandCollisionChecker:
         out = np.zeros(T_all.shape[0], dtype=np.int64)
         for s in range(0, T_all.shape[0], batch):
             T = T_all[s : s + batch]
-            Rt = np.swapaxes(T[:, :3, :3], 1, 2)
-            local = np.einsum("nij,mj->nmi", Rt, self.object_points) - np.einsum("nij,nj->ni", Rt, T[:, :3, 3])[:, None]
+            local = _transform_points(invert_T(T), self.object_points)
             out[s : s + batch] = box_contains(self.hand.closing_region, local).sum(axis=1)
         return out
