@@ -40,7 +40,7 @@ def test_depth_missing_in_most_frames(small_demo: Path, tmp_path: Path) -> None:
 
 
 def test_no_hand(small_demo: Path, tmp_path: Path) -> None:
-    d = _copy(small_demo, tmp_path / "demo")
+    d = _copy(small_demo, tmp_path / "demo", frames=10)  # objects at rest, the hand painted out
     from scipy import ndimage
 
     seg = np.load(small_demo / GT_DIR / "seg.npz")["seg"]

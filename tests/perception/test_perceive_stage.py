@@ -29,8 +29,13 @@ def test_perceive_accuracy(small_demo: Path, perceived: Path) -> None:
     assert iou(dem.target_masks[t], seg[t] == 3) > 0.6
     # the source cloud at t_g lies on the true source
     from vil_app.geometry.se3 import apply_T, invert_T
+    import open3d as o3d
+
     local = apply_T(invert_T(gt.T_world_source[dem.t_g]), dem.source_cloud_tg)
-    d = np.abs(gt.source.mesh.nearest.signed_distance(local[::5]))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(gt.source.mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(gt.source.mesh.faces, np.uint32)))
+    d = scene.compute_distance(o3d.core.Tensor(local[::5].astype(np.float32))).numpy()
     assert np.median(d) < 0.01
     # the palm at t_g is a grasp pose near the source (palm frame of docs/hand_frame.md)
     err = np.linalg.norm(dem.T_world_palm[gt.t_grasp, :3, 3] - gt.T_world_palm[gt.t_grasp, :3, 3])

@@ -1,11 +1,10 @@
 """Grasp timing and the grasp/relation poses from the tracked hand and objects.
 
 t_g (Bi-KVIL rule, REFERENCE.md 6): a frame is *grasping* when the hand is within
-``contact_dist_m`` of the source and the hand moves less than ``rel_motion_m`` (per frame at
-15 fps, scaled by the frame rate) relative to it; the grasp starts at the last such frame
-before the source starts moving with the hand. t_T: the first frame of the source's final rest
-after the grasp (placed and let go, or held at the pouring pose); the last frame if it never
-comes to rest.
+``contact_dist_m`` of the source and still relative to it (palm motion below ``still_m`` per
+frame at 15 fps, scaled by the frame rate; the source is at rest then); the grasp is the last
+such frame before the source starts moving with the hand. t_T: the first frame from which the
+source stays at its final pose (placed and let go, or held at the pouring pose).
 
 Object frames: the observed source cloud has no canonical frame, so its frame is defined as the
 world axes moved to the centroid of the source's fused cloud at t_g (``T_world_source``); the
@@ -28,9 +27,9 @@ class GraspConfig:
 
     contact_dist_m: float = 0.10
     """Bi-KVIL: the hand is near the object below this distance."""
-    rel_motion_m: float = 0.005
-    """Bi-KVIL: hand motion relative to the object per frame (at 15 fps) below this."""
-    move_thresh_m: float = 0.004
+    still_m: float = 0.002
+    """The palm counts as still (grasping, not yet lifting) below this motion per frame (15 fps)."""
+    move_thresh_m: float = 0.003
     """The source 'starts moving' once its centroid has left its rest position by this much."""
     rest_dist_m: float = 0.006
     """t_T: the source is at its final pose once within this distance (and ``rest_angle_deg``)."""
@@ -94,16 +93,15 @@ def grasp_timing(
         raise VilError(f"an object moves at frame {t_move} but the hand is not near it (closest "
                        f"{hand_dist[max(0, t_move - 3):t_move + 3].min() * 100:.1f} cm); the hand never touches the moving object",
                        stage="perception")
-    # Bi-KVIL: walk back from the start of the motion while the hand is near and still w.r.t. the object
-    thr = cfg.rel_motion_m * 15.0 / fps
-    t_g = t_move - 1
-    while t_g - 1 >= 0 and hand_ok[t_g] and hand_ok[t_g - 1] and hand_dist[t_g - 1] < cfg.contact_dist_m:
-        rel = np.linalg.norm(palm[t_g, :3, 3] - palm[t_g - 1, :3, 3])
-        if rel >= thr:
-            break
+    # Bi-KVIL: the hand is near and still relative to the object until the object starts moving
+    # with it; the detected start of the motion lags (a registration must beat 'stayed put'), so
+    # walk back along the palm while it is still moving: the grasp is the last frame it was still
+    thr = cfg.still_m * 15.0 / fps
+    t_g = t_move
+    while t_g > 0 and hand_ok[t_g] and hand_ok[t_g - 1] and np.linalg.norm(palm[t_g, :3, 3] - palm[t_g - 1, :3, 3]) > thr:
         t_g -= 1
-    # the grasp is where the object begins to move with the hand: the last still frame before it
-    t_g = max(t_g, t_move - 1)
+    if hand_dist[t_g] >= cfg.contact_dist_m:
+        t_g = t_move - 1
     # t_T: first frame from which the source stays at its final pose
     end = n - 1
     far = np.array([np.linalg.norm(pos[t] - pos[end]) > cfg.rest_dist_m

@@ -284,15 +284,21 @@ def calibrate_skin(samples: list[tuple[np.ndarray, np.ndarray]], table: TablePla
                    broad_tolerance: float = 0.075) -> tuple[int, int, int] | None:
     """This video's skin colour: the median colour of the pixels above the table whose
     chromaticity is within ``broad_tolerance`` of the reference, over a few frames
-    (``(rgb, points_world)`` pairs). None when no such pixels exist."""
+    (``(rgb, points_world)`` pairs), leaving out pixels that are such candidates in most sampled
+    frames (static skin-coloured things are objects, the hand moves). None when nothing is left."""
     broad = HandConfig(skin_rgb=cfg.skin_rgb, chroma_tolerance=broad_tolerance, min_intensity=cfg.min_intensity,
                        min_height_m=cfg.min_height_m)
+    masks = [skin_mask(rgb, pw, table, broad) for rgb, pw in samples]
+    if not masks:
+        return None
+    count = np.sum(masks, axis=0)
+    static = count >= max(2, int(np.ceil(0.6 * len(masks)))) if len(masks) >= 3 else np.zeros_like(count, bool)
     cols = []
-    for rgb, pw in samples:
-        m = skin_mask(rgb, pw, table, broad)
+    for (rgb, _), m in zip(samples, masks):
+        m = m & ~static
         if m.sum() >= cfg.min_pixels:
             c = rgb[m].astype(np.float64)
-            cols.append(c / c.sum(1, keepdims=True))
+            cols.append(c / np.maximum(c.sum(1, keepdims=True), 1.0))
     if not cols:
         return None
     chroma = np.median(np.concatenate(cols), axis=0)

@@ -261,6 +261,7 @@ class _TrackerBase:
             if d_hand < cfg.follow_hand_dist_m or ob.held:
                 hand_guess = palm @ np.linalg.inv(self.prev_palm) @ ob.T
         cands: list[tuple[int, np.ndarray, float, str]] = []
+        n_raw = 0
         if hand_guess is not None:
             n_g, sel = self._matches(ob, Q, hand_guess)
             T_h, fit_h = hand_guess, 0.0
@@ -272,6 +273,7 @@ class _TrackerBase:
                     T_h, fit_h = T_i, fit_i
             n_h, _ = self._matches(ob, Q, T_h)
             cands.append((n_h, T_h, fit_h, "hand"))
+            n_raw = n_g
         if not ob.held and sel_stay.sum() >= 10:
             T_f, fit_f, _ = _icp(ob.model, Q[sel_stay], ob.T, cfg)
             n_f, _ = self._matches(ob, Q, T_f)
@@ -283,7 +285,8 @@ class _TrackerBase:
             hand_c = next((c for c in cands if c[3] == "hand"), None)
             if hand_c is None:
                 return ob.T, 0.0
-            if n_stay >= few and n_stay > hand_c[0] * (1 + cfg.stay_margin) + 5:
+            # released when staying put explains the view better than moving with the hand does
+            if n_stay >= few and n_stay > n_raw * (1 + cfg.stay_margin) + 5:
                 ob.held = False  # let go: the object stays while the hand leaves
                 return ob.T, fit_stay
             return hand_c[1], hand_c[2]
