@@ -114,25 +114,29 @@ def _check_on_table(lay: DemoLayout) -> None:
         assert len(set(labels) - {"none"}) >= 1
 
 
-def _centroid_above(mesh: trimesh.Trimesh, T_world_table: np.ndarray) -> np.ndarray:
-    """Centroid of the volume above the table plane of a reconstruction's largest piece there
-    (uniform samples inside each closed piece)."""
+def _centroid_above(mesh: trimesh.Trimesh, T_world_table: np.ndarray, pitch: float = 0.003) -> np.ndarray:
+    """World centroid of the largest connected part of a closed mesh's volume above the table
+    plane, from its occupancy on a voxel grid (independent of the module's mesh cutting)."""
     import open3d as o3d
+    from scipy import ndimage
 
-    rng = np.random.default_rng(0)
-    best, best_vol = np.zeros((0, 3)), 0.0
-    for piece in mesh.split(only_watertight=True):
-        x = rng.uniform(piece.bounds[0], piece.bounds[1], (400_000, 3))
-        x = x[(x - T_world_table[:3, 3]) @ T_world_table[:3, 2] > 0]
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(o3d.core.Tensor(np.asarray(piece.vertices, np.float32)),
-                            o3d.core.Tensor(np.asarray(piece.faces, np.uint32)))
-        x = x[scene.compute_occupancy(o3d.core.Tensor(x.astype(np.float32))).numpy() > 0]
-        vol = len(x) * np.prod(piece.extents) / 400_000
-        if vol > best_vol:
-            best, best_vol = x, vol
-    assert len(best) > 1000
-    return best.mean(0)
+    from vil_app.geometry.se3 import invert_T
+
+    local = mesh.copy()
+    local.apply_transform(invert_T(T_world_table))
+    lo, hi = local.bounds
+    axes = [np.arange(max(lo[k], 0.0) if k == 2 else lo[k], hi[k], pitch) + pitch / 2 for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(local.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(local.faces, np.uint32)))
+    occ = scene.compute_occupancy(o3d.core.Tensor(grid.reshape(-1, 3).astype(np.float32))).numpy()
+    occ = occ.reshape(grid.shape[:3]) > 0
+    lab, n = ndimage.label(occ)
+    assert n >= 1
+    sizes = ndimage.sum(occ, lab, np.arange(1, n + 1))
+    c = grid[lab == 1 + int(np.argmax(sizes))].mean(0)
+    return T_world_table[:3, :3] @ c + T_world_table[:3, 3]
 
 
 def _planar_distance(a: np.ndarray, b: np.ndarray, T_world_table: np.ndarray) -> float:

@@ -5,8 +5,9 @@ the source at t_g, the target at t_T, world frame of the demo) and the demo's ta
 from its perception stage (``stages/perception_<i>/demonstration/``). The source stands still
 until the grasp, so its reconstruction at t_g is also where it stood at frame 0.
 
-Each mesh is cut at the demo's table plane (a shape completion may reach below it), repaired
-into one closed body of at most ``max_faces`` faces, and moved into a canonical-like frame:
+Each mesh is cut at the demo's table plane (a shape completion may reach below it); its largest
+piece above the plane is kept (``notes`` say how much volume other pieces held), repaired into
+one closed body of at most ``max_faces`` faces, and moved into a canonical-like frame:
 +z = the table normal, origin at the centre of its base on its lowest point, a mug's handle
 turned to +x (as ``vil_app.objects.mesh_import`` does for a user's mesh).
 
@@ -39,10 +40,10 @@ from vil_app.objects.mesh_import import (
     repair_mesh,
 )
 from vil_app.perception.demonstration import Demonstration
+from vil_app.pipeline.learn import STAGES_DIR
 from vil_app.pipeline.trial_scene import TrialScene, TrialSceneConfig
 from vil_app.sim.robot_sim import RobotSceneConfig
 
-STAGES_DIR = "stages"  # the learn pipeline's stage cache folder inside a skill directory
 POSE_MODE = "demo"
 _BELOW_TABLE_M = 0.002  # a mesh reaching further below the demo's table plane is cut there
 _MIN_VOLUME_M3 = 1e-6
@@ -142,50 +143,51 @@ def _is_clean_body(mesh: trimesh.Trimesh) -> bool:
     return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.body_count == 1)
 
 
-def _above_table(mesh: trimesh.Trimesh, role: str, cfg: DemoSceneConfig) -> trimesh.Trimesh:
-    """The largest closed body of a reconstruction (table frame) above the table plane z = 0:
-    each piece closed (repaired where needed) and cut at the plane if it reaches below it."""
+def _above_table(mesh: trimesh.Trimesh, role: str, cfg: DemoSceneConfig) -> tuple[trimesh.Trimesh, float]:
+    """The largest closed body of a reconstruction (table frame) above the table plane z = 0
+    (each piece closed, repaired where needed, and cut at the plane if it reaches below it), and
+    the fraction of the volume above the plane left out (other pieces)."""
     from vil_app.objects.procedural import manifold_to_trimesh, trimesh_to_manifold
 
-    best: trimesh.Trimesh | None = None
-    bodies = [b for b in mesh.split(only_watertight=False) if b.bounds[1, 2] > 0.0 and len(b.faces) >= 4]
-    bodies.sort(key=lambda b: -b.convex_hull.volume)
-    for body in bodies:
-        if best is not None and body.convex_hull.volume <= best.volume:
-            break  # no later piece can be larger above the table
+    pieces: list[trimesh.Trimesh] = []
+    for body in mesh.split(only_watertight=False):
+        if body.bounds[1, 2] <= 0.0 or len(body.faces) < 4 or body.convex_hull.volume < _MIN_VOLUME_M3:
+            continue
         closed = body if _is_clean_body(body) else repair_mesh(body, resolution=cfg.repair_resolution,
                                                                 max_faces=4 * cfg.max_faces).mesh
         if closed.volume < 0:
             closed.invert()
-        if closed.bounds[0, 2] < -_BELOW_TABLE_M:
-            try:
-                man = trimesh_to_manifold(closed)
-            except ValueError:  # closed by its edges but pinched somewhere
-                man = trimesh_to_manifold(repair_mesh(closed, resolution=cfg.repair_resolution,
-                                                      max_faces=4 * cfg.max_faces).mesh)
-            cut = manifold_to_trimesh(man.trim_by_plane([0.0, 0.0, 1.0], 0.0))
-            if len(cut.faces) == 0:
-                continue
-            closed = max(cut.split(only_watertight=False), key=lambda p: abs(p.volume))
-        if abs(closed.volume) >= _MIN_VOLUME_M3 and (best is None or closed.volume > best.volume):
-            best = closed
-    if best is None:
+        if closed.bounds[0, 2] >= -_BELOW_TABLE_M:
+            pieces.append(closed)
+            continue
+        try:
+            man = trimesh_to_manifold(closed)
+        except ValueError:  # closed by its edges but pinched somewhere
+            man = trimesh_to_manifold(repair_mesh(closed, resolution=cfg.repair_resolution,
+                                                  max_faces=4 * cfg.max_faces).mesh)
+        cut = manifold_to_trimesh(man.trim_by_plane([0.0, 0.0, 1.0], 0.0))
+        if len(cut.faces):
+            pieces += cut.split(only_watertight=False)
+    pieces = [p for p in pieces if abs(p.volume) >= _MIN_VOLUME_M3]
+    if not pieces:
         raise VilError(f"the demo's {role} reconstruction lies below the demo's table plane; the perception "
                        "stage's table or object clouds are wrong (check learn.rrd, then re-run "
                        "`vil-app learn --force`)")
-    return best
+    best = max(pieces, key=lambda p: abs(p.volume))
+    return best, 1.0 - abs(best.volume) / sum(abs(p.volume) for p in pieces)
 
 
 def demo_object(mesh_world: trimesh.Trimesh, T_world_table: np.ndarray, category: str, role: str,
-                name: str, cfg: DemoSceneConfig = DemoSceneConfig()) -> tuple[ObjectInstance, np.ndarray]:
-    """An ``ObjectInstance`` from a reconstruction in the demo's world frame, and its canonical
-    frame in that world (``T_world_obj``): upright along the table normal, origin at the base
-    centre, a mug's handle at +x. ``role`` (source / target) names it in error messages."""
+                name: str, cfg: DemoSceneConfig = DemoSceneConfig()) -> tuple[ObjectInstance, np.ndarray, float]:
+    """An ``ObjectInstance`` from a reconstruction in the demo's world frame, its canonical frame
+    in that world (``T_world_obj``: upright along the table normal, origin at the base centre, a
+    mug's handle at +x) and the fraction of the reconstruction's volume above the table left out
+    (pieces apart from the largest). ``role`` (source / target) names it in error messages."""
     T_table_world = invert_T(T_world_table)
     m = mesh_world.copy()
     m.apply_transform(T_table_world)
     try:
-        m = _above_table(m, role, cfg)
+        m, dropped = _above_table(m, role, cfg)
         m = repair_mesh(m, resolution=cfg.repair_resolution, max_faces=cfg.max_faces).mesh
         if m.body_count > 1:  # decimation can pinch off thin bits (e.g. a blob's flat fringe)
             m = max(m.split(only_watertight=False), key=lambda p: abs(p.volume))
@@ -212,7 +214,7 @@ def demo_object(mesh_world: trimesh.Trimesh, T_world_table: np.ndarray, category
     part_names = tuple(CATEGORIES.get(category).PART_NAMES) if category in CATEGORIES else ("object",)
     inst = ObjectInstance(category=category, name=name, mesh=m, keypoints=geometric_keypoints(m, category),
                           params={}, split="demo", seed=0, part_names=part_names)
-    return inst, T_world_table @ invert_T(T_obj_table)
+    return inst, T_world_table @ invert_T(T_obj_table), dropped
 
 
 # ------------------------------------------------------------------------------------ layout
@@ -299,9 +301,9 @@ def demo_layout(skill_dir: str | Path, demo_index: int = 0, cfg: TrialSceneConfi
     meta = _skill_meta(skill_dir)
     dem, src_mesh, tgt_mesh = _load_demo_stages(skill_dir, demo_index, meta)
     T_wt = dem.T_world_table
-    src, T_ds = demo_object(src_mesh, T_wt, str(meta["source_category"]), "source", f"demo{demo_index}_source",
+    src, T_ds, drop_s = demo_object(src_mesh, T_wt, str(meta["source_category"]), "source", f"demo{demo_index}_source",
                             scene_cfg)
-    tgt, T_dt = demo_object(tgt_mesh, T_wt, str(meta["target_category"]), "target", f"demo{demo_index}_target",
+    tgt, T_dt, drop_t = demo_object(tgt_mesh, T_wt, str(meta["target_category"]), "target", f"demo{demo_index}_target",
                             scene_cfg)
     # rotate the demo table frame so the camera's view direction becomes +x
     view_yaw = _view_yaw(dem)
@@ -334,6 +336,9 @@ def demo_layout(skill_dir: str | Path, demo_index: int = 0, cfg: TrialSceneConfi
         "target_xy": f"{T_wt_[0, 3]:.3f}, {T_wt_[1, 3]:.3f}",
         "faces": f"{len(src.mesh.faces)}, {len(tgt.mesh.faces)}",
     })
+    for role, frac in (("source", drop_s), ("target", drop_t)):
+        if frac > 0.005:
+            notes[f"{role}_pieces_dropped"] = f"{100 * frac:.1f} % of the reconstruction's volume above the table"
     return DemoLayout(src, tgt, T_robot_table @ R @ T_table_world, T_ds, T_dt, T_ws, T_wt_, notes)
 
 
