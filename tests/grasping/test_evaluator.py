@@ -105,7 +105,7 @@ def test_train_predict_save_load(toy, tmp_path: Path) -> None:  # type: ignore[n
 
 
 def test_train_needs_both_classes(toy) -> None:  # type: ignore[no-untyped-def]
-    _, hand, _, _, labels, feats = toy
+    _, hand, _, _, _, feats = toy
     with pytest.raises(VilError, match="successful and failed"):
         train_on_features(feats[:10], np.ones(10, bool), np.zeros(10, bool), hand.keypoints)
 

@@ -14,7 +14,12 @@ from vil_app.errors import VilError
 from vil_app.geometry.se3 import make_T, rotvec_to_matrix
 from vil_app.grasping.collision import HandCollisionChecker
 from vil_app.grasping.hand_model import load_hand
-from vil_app.grasping.retarget import RetargetConfig, human_knuckle_midpoint, palm_offset, retarget_grasp
+from vil_app.grasping.retarget import (
+    RetargetConfig,
+    human_knuckle_midpoint,
+    palm_offset,
+    retarget_grasp,
+)
 from vil_app.objects import get_category
 from vil_app.objects.base import ObjectInstance
 from vil_app.objects.human_hand import HandDimensions

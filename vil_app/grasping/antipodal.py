@@ -24,7 +24,7 @@ Scores are the antipodal quality ``(cos a1 + cos a2) / 2`` of the two contact an
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
@@ -47,7 +47,7 @@ class AntipodalConfig:
     max_normal_angle_deg: float = 30.0  # closing ray vs. inward normal at the first contact
     friction_cone_deg: float = 30.0  # closing ray vs. outward normal at the second contact
     width_margin: float = 0.004  # the width must be below aperture - margin
-    collision: CollisionConfig = CollisionConfig()
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
     pregrasp_distance: float = 0.08  # the approach starts this far back along -z (m), as the sim trial
     approach_steps: int = 0  # poses checked along the approach (0: one per sphere radius travelled)
     min_closing_points: int = 3  # object surface points needed inside the closing region

@@ -179,6 +179,6 @@ def discriminate_and_transfer(
         T_transferred=tr.T,
         transfer_loss=float(tr.loss),
         query_points=X,
-        counts={"candidates": int(candidates.shape[0]), "discriminated": int(len(top)),
+        counts={"candidates": int(candidates.shape[0]), "discriminated": len(top),
                 "transferred": 1, "perturbed": int(cfg.n_perturb)},
     )

@@ -265,8 +265,8 @@ def train_on_features(
         "holdout_accuracy": float(((p_te >= 0.5) == labels[te]).mean()) if len(te) else float("nan"),
         "holdout_success_rate": float(labels[te].mean()) if len(te) else float("nan"),
         "train_auc": roc_auc(p_tr, labels[tr]),
-        "n_train": int(len(tr)),
-        "n_holdout": int(len(te)),
+        "n_train": len(tr),
+        "n_holdout": len(te),
         "train_seconds": time.perf_counter() - t0,
     }
     meta = {"metrics": metrics, "config": to_dict(cfg)}
@@ -328,7 +328,11 @@ def train_evaluator(
     """The whole ``train-evaluator`` job: run the missing grasp trials (cached, resumable),
     compute (cached) MIMO features with each category's field, train, report held-out metrics.
     ``fields`` maps every category of ``data_cfg`` to its (frozen) MIMO field."""
-    from vil_app.grasping.evaluator_data import data_dir, generate_evaluator_data, load_evaluator_data
+    from vil_app.grasping.evaluator_data import (
+        data_dir,
+        generate_evaluator_data,
+        load_evaluator_data,
+    )
 
     missing = [c for c in data_cfg.categories if c not in fields]
     if missing:
@@ -361,7 +365,7 @@ def model_card(metrics: dict, train_cfg: EvaluatorTrainConfig, data_cfg, n_by_ca
         "by the grasp pose -> shared linear reduction per keypoint -> MLP -> success probability.",
         "",
         f"- MIMO variant: `{variant}` (per-category shipped weights)",
-        f"- data: sim grasp trials (`vil_app/grasping/evaluator_data.py`) on train instances: "
+        "- data: sim grasp trials (`vil_app/grasping/evaluator_data.py`) on train instances: "
         + ", ".join(f"{k}: {v} grasps" for k, v in n_by_category.items()),
         f"- data config: `{json.dumps(to_dict(data_cfg))}`",
         f"- training config: `{json.dumps(to_dict(train_cfg))}`",

@@ -82,7 +82,7 @@ def instance_grasps(category: str, index: int, cfg: EvaluatorDataConfig) -> tupl
     cand = sample_antipodal_grasps(obj.mesh, hand, cfg.sampler, seed=int(rng.integers(2**31)))
     n = min(cfg.grasps_per_instance, len(cand))
     poses = cand.poses[rng.choice(len(cand), n, replace=False)]
-    k = int(round(cfg.perturbed_fraction * n))
+    k = round(cfg.perturbed_fraction * n)
     if k:
         poses[:k] = perturb_poses(poses[:k], rng, cfg.perturb_translation, cfg.perturb_rotation_deg)
     return poses, preshape

@@ -28,7 +28,7 @@ The offset is computed from the two hand models' numbers at call time, never gue
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
@@ -45,7 +45,7 @@ class RetargetConfig:
     palm_clearance: float = 0.003  # robot palm surface behind the human palm surface (m)
     backoff_step: float = 0.001  # m per back-off step along -z
     max_backoff: float = 0.04  # m
-    collision: CollisionConfig = CollisionConfig()
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
 
 
 @dataclass(frozen=True, eq=False)

@@ -237,7 +237,7 @@ class RGMM:
         )
 
     @staticmethod
-    def load(path: str | Path) -> "RGMM":
+    def load(path: str | Path) -> RGMM:
         path = Path(path)
         if not path.is_file():
             raise VilError(f"GMM file {path} does not exist; learn a skill first (vil-app learn)")
