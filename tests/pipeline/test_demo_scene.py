@@ -278,3 +278,37 @@ def test_overlapping_reconstructions_are_refused(world: dict[str, Path]) -> None
     m.export(demo_stage_paths(bad, 0)[1] / "target_mesh.ply")
     with pytest.raises(VilError, match="overlap"):
         demo_trial_scene(bad)
+
+
+# tiny learn settings (as tests/pipeline/test_learn.py uses)
+_TINY_LEARN = [
+    "candidates.n_candidates=40", "discriminate.top_k=12", "discriminate.n_starts=4", "discriminate.iters=20",
+    "discriminate.n_perturb=2", "discriminate.n_closing_queries=32", "placement.n_starts=2", "placement.iters=10",
+    "placement.n_queries=64", "sim.record_trials=1", "sim.relevance=grasp",
+    "reconstruction.mise.resolution_0=8", "reconstruction.n_points=500", "gmm.k_max=2", "gmm.n_init=2",
+]
+
+
+@pytest.mark.slow
+def test_on_a_skill_written_by_learn(world: dict[str, Path]) -> None:
+    """The whole chain: `learn` writes the skill (its stage caches moved inside), then the demo scene."""
+    from vil_app.config import load_config, to_dict
+    from vil_app.mimo.model import MimoNet
+    from vil_app.mimo.train import resolve_config
+    from vil_app.pipeline.learn import LearnConfig, learn
+
+    weights = world["root"] / "learn_weights"
+    weights.mkdir()
+    for c in ("mug", "bowl"):
+        tc = resolve_config(c, "mimo4", None)
+        torch.manual_seed(0)
+        torch.save({"config": to_dict(tc), "state": MimoNet(tc.model).state_dict(), "meta": {}},
+                   weights / f"{c}_mimo4.pt")
+    cfg = load_config(LearnConfig, None, [f"mimo_weights_dir={weights}", *_TINY_LEARN])
+    res = learn([world["demo"]], cfg, world["root"] / "learned")
+    sc = demo_trial_scene(res.skill_dir)
+    lay = DemoLayout(sc.source, sc.target, np.eye(4), np.eye(4), np.eye(4), sc.T_world_source, sc.T_world_target)
+    _check_on_table(lay)
+    assert sc.notes["demo"] == str(world["demo"])
+    x0, x1, y0, y1 = CFG.source_region
+    assert x0 <= sc.T_world_source[0, 3] <= x1 and y0 <= sc.T_world_source[1, 3] <= y1
