@@ -137,8 +137,9 @@ class Executor:
     """Runs trials of one skill. Loads MIMO fields and the evaluator once."""
 
     def __init__(self, skill: Any, cfg: ExecuteConfig, rec: Any = None, objects: tuple[Path, ...] = (),
-                 fields: tuple[Any, Any] | None = None) -> None:
-        """``fields``: (source, target) MIMO fields to use instead of the shipped weights."""
+                 fields: tuple[Any, Any] | None = None, skill_dir: Path | None = None) -> None:
+        """``fields``: (source, target) MIMO fields to use instead of the shipped weights;
+        ``skill_dir`` is needed for ``scene="demo"`` (the demo's reconstructed objects)."""
         from vil_app.grasping.hand_model import load_hand
         from vil_app.grasping.retarget import palm_offset
         from vil_app.mimo.field import load_mimo
@@ -150,6 +151,12 @@ class Executor:
         if fields is None:
             fields = (load_mimo(skill.source_category, variant), load_mimo(skill.target_category, variant))
         self.source_field, self.target_field = fields
+        d_skill = int(np.asarray(skill.placement.target_descriptors).shape[-1])
+        if d_skill != self.target_field.descriptor_dim:
+            raise VilError(
+                f"the skill was learned with {d_skill}-d MIMO descriptors but the {variant} weights give "
+                f"{self.target_field.descriptor_dim}-d; re-run `vil-app learn` with these weights"
+            )
         self.evaluator = None
         if cfg.use_evaluator:
             from vil_app.grasping.evaluator import load_evaluator
@@ -159,6 +166,13 @@ class Executor:
         self.hand = load_hand(side=self.side)  # type: ignore[arg-type]
         self.T_palm_hand = palm_offset(self.hand)
         self.t_offset = 0.0
+        self.demo_scene = None
+        if cfg.scene == "demo":
+            from vil_app.pipeline.demo_scene import demo_trial_scene
+
+            if skill_dir is None:
+                raise VilError("--scene demo needs the skill directory")
+            self.demo_scene = demo_trial_scene(Path(skill_dir))
 
     # ------------------------------------------------------------------ stages
     def _observe(self, sim: Any, rng: np.random.Generator) -> tuple[Any, Any, np.ndarray]:
@@ -230,10 +244,14 @@ class Executor:
             timings[name] = round(now - t0, 3)
             t0 = now
 
-        src, tgt = trial_instances(skill.source_category, skill.target_category, cfg.split,
-                                   1000 * cfg.seed + index, self.objects)
+        if self.demo_scene is not None:
+            scene = self.demo_scene
+            src, tgt = scene.source, scene.target
+        else:
+            src, tgt = trial_instances(skill.source_category, skill.target_category, cfg.split,
+                                       1000 * cfg.seed + index, self.objects)
+            scene = make_trial_scene(src, tgt, cfg.pose, rng)
         report = TrialReport(index, src.name, tgt.name, timings=timings)
-        scene = make_trial_scene(src, tgt, cfg.pose, rng)
         sim = RobotSim(RobotSceneConfig(seed=int(rng.integers(1 << 31))))
         sim.add_object(src, scene.T_world_source, "source")
         sim.add_object(tgt, scene.T_world_target, "target")
@@ -398,9 +416,6 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
     from vil_app.viz.core import close_recording, open_recording
 
     skill = Skill.load(skill_dir)
-    if cfg.scene == "demo":
-        raise VilError("--scene demo is not available yet: replaying on the demonstration's objects "
-                       "needs their reconstruction from the video; use --scene random")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out_dir / "config.yaml")
@@ -408,7 +423,7 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
     send_blueprint(rec, "execute")
     trials: list[TrialReport] = []
     try:
-        ex = Executor(skill, cfg, rec, objects)
+        ex = Executor(skill, cfg, rec, objects, skill_dir=Path(skill_dir))
         from rich.progress import Progress
 
         with Progress(disable=not progress) as bar:
