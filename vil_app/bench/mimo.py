@@ -28,7 +28,8 @@ def _scene(mesh):
     import open3d as o3d
 
     s = o3d.t.geometry.RaycastingScene(nthreads=1)
-    s.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh.as_open3d))
+    s.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
+                    o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)))
     return s
 
 
@@ -126,7 +127,7 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
                                             "mise": {"resolution_0": mise.resolution_0, "upsampling_steps": mise.upsampling_steps},
                                             "pos_tol_m": POS_TOL_M, "ang_tol_deg": ANG_TOL_DEG},
                                "per_category": {}}
-    X = box_queries(np.array([0.02, 0.02, 0.03]), 150, seed)
+    X = box_queries(np.array([0.02, 0.02, 0.03]), 100, seed)
     for cat_name in cats:
         cat = get_category(cat_name)
         ref = cat.canonical()
@@ -169,7 +170,7 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
                         e = keypoint_error_m(cand[j], np.asarray(inst.keypoints[name]), T_wo, sym)
                         a.setdefault("corr_mm", []).append(e * 1000.0)
                     if cat_name in TRANSFER_CATEGORIES:
-                        res = transfer_pose(f, ref_pts, semantic_grasp(ref), X, P_r, n_starts=10, iters=100,
+                        res = transfer_pose(f, ref_pts, semantic_grasp(ref), X, P_r, n_starts=10, iters=60,
                                             seed=seed + i)
                         pe, ae = pose_error(res.T, semantic_grasp(inst), T_wo, sym)
                         a.setdefault("transfer_pos_mm", []).append(pe * 1000.0)

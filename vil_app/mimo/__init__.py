@@ -15,7 +15,7 @@ Public API (world frame, metres, numpy arrays):
   watertight, in the input's world frame).
 - ``complete_cloud(field, partial_points, n=1500, seed=0) -> (n, 3)``: P_r sampled from the
   reconstruction (use it on partial views before computing descriptors).
-- ``transfer_pose(field, ref_points, T_ref, query_X, target_points, n_starts=10, iters=120, seed=0)
+- ``transfer_pose(field, ref_points, T_ref, query_X, target_points, n_starts=10, iters=60, seed=0)
   -> TransferResult(T, loss, all_T, all_loss, iters, seconds)``.
 - ``relational_transfer(source_field, target_field, demo_source_points, demo_target_points,
   test_source_points, test_target_points, ...) -> RelationalResult(T_move, keypoint, ...)``:

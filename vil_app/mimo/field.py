@@ -46,7 +46,9 @@ class MimoField:
     """Trained MIMO network with world-frame encode / occupancy / descriptors / reconstruction."""
 
     def __init__(self, net: MimoNet, category: str = "", variant: str = "", device: str = "cpu",
-                 meta: dict | None = None) -> None:
+                 meta: dict | None = None, n_points: int = 512) -> None:
+        """``n_points``: clouds are subsampled (seeded, by index) to the training cloud size, since
+        the local features depend on the point density."""
         self.net = net.to(device).eval()
         for p in self.net.parameters():
             p.requires_grad_(False)
@@ -55,6 +57,7 @@ class MimoField:
         self.device = device
         self.scale = float(net.cfg.scale)
         self.meta = meta or {}
+        self.n_points = n_points
         # the encoder runs in float64: mean pooling of centred features cancels, and float32
         # round-off there (~1e-5) is what would dominate the equivariance error
         import copy
@@ -80,6 +83,8 @@ class MimoField:
         p = np.asarray(points_world, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 3 or len(p) < 16:
             raise VilError(f"MIMO needs an (N, 3) point cloud with N >= 16, got shape {p.shape}")
+        if len(p) > self.n_points:  # index-based, so rotated copies pick the same points
+            p = p[np.random.default_rng(0).choice(len(p), self.n_points, replace=False)]
         c = p.mean(axis=0)
         x64 = torch.as_tensor((p - c) * self.scale, dtype=torch.float64, device=self.device)[None]
         code = Code(self._encoder64(x64).float(), x64.float())
@@ -154,7 +159,8 @@ def load_field_file(path: Path, device: str = "cpu") -> MimoField:
     mcfg = from_dict(ModelConfig, cfg["model"])
     net = MimoNet(mcfg)
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["state"].items()})
-    return MimoField(net, cfg["data"]["category"], mcfg.variant, device, ck.get("meta", {}))
+    return MimoField(net, cfg["data"]["category"], mcfg.variant, device, ck.get("meta", {}),
+                     n_points=int(cfg["optim"]["n_points"]))
 
 
 def load_mimo(category: str, variant: str = "mimo4", device: str = "cpu") -> MimoField:

@@ -285,7 +285,8 @@ class MimoNet(nn.Module):
         h = self.trunk(code, q, acts)
         for name in self.spec.descriptor_heads:
             self.head(name, h, acts)
-        return F.normalize(torch.cat(acts, dim=-1), dim=-1)
+        d = torch.cat(acts, dim=-1)
+        return d * torch.rsqrt(d.pow(2).sum(-1, keepdim=True) + 1e-12)
 
     def losses(self, code: Code, q: torch.Tensor, targets: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Per-branch losses and the Kendall-weighted total under key ``total``."""

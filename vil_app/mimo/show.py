@@ -56,7 +56,7 @@ def show_mimo(category: str, variant: str, out_dir: Path, seed: int = 0) -> Path
     c_ref, c_novel = pca_colours(field.point_descriptors(lat_ref, rv), field.point_descriptors(lat_novel, nv))
 
     T_ref = T_world_ref @ semantic_grasp(ref)
-    X = box_queries(np.array([0.02, 0.02, 0.03]), 150, seed)
+    X = box_queries(np.array([0.02, 0.02, 0.03]), 100, seed)
     res = transfer_pose(field, ref_world, T_ref, X, complete_cloud(field, partial, 1500, seed), seed=seed)
 
     path = Path(out_dir) / f"mimo_show_{category}_{variant}.rrd"

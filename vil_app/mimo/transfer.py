@@ -58,7 +58,7 @@ def _rotvec_to_matrix(w: torch.Tensor) -> torch.Tensor:
 
 
 def optimise_pose(field: MimoField, latent: Latent, target_desc: torch.Tensor, X: np.ndarray,
-                  T_init: np.ndarray, iters: int = 120, lr: float = 0.02, noise: float = 0.0025,
+                  T_init: np.ndarray, iters: int = 60, lr: float = 0.02, noise: float = 0.0025,
                   noise_decay: float = 0.5, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Minimise mean |phi(T_s, X) - target_desc| from each start ``T_init[s]`` (``target_desc``
     (Q, D) shared by all starts, or (S, Q, D) one per start); returns final
@@ -112,7 +112,7 @@ def initial_poses(T_ref: np.ndarray, X: np.ndarray, ref_centre: np.ndarray, targ
 
 
 def transfer_pose(field: MimoField, ref_points: np.ndarray, T_ref: np.ndarray, query_X: np.ndarray,
-                  target_points: np.ndarray, n_starts: int = 10, iters: int = 120, seed: int = 0,
+                  target_points: np.ndarray, n_starts: int = 10, iters: int = 60, seed: int = 0,
                   lr: float = 0.02, noise: float = 0.0025) -> TransferResult:
     """Transfer ``T_ref`` (pose on the reference cloud, world frame) to the target cloud.
 
@@ -160,8 +160,8 @@ def closest_region_keypoint(source_points: np.ndarray, target_points: np.ndarray
 def relational_transfer(source_field: MimoField, target_field: MimoField,
                         demo_source_points: np.ndarray, demo_target_points: np.ndarray,
                         test_source_points: np.ndarray, test_target_points: np.ndarray,
-                        n_queries: int = 300, sigma: float = 0.025, n_starts: int = 10,
-                        iters: int = 120, seed: int = 0) -> RelationalResult:
+                        n_queries: int = 100, sigma: float = 0.025, n_starts: int = 10,
+                        iters: int = 60, seed: int = 0) -> RelationalResult:
     """R-NDF relational transfer: a keypoint frame at the demo's closest region is transferred to
     the test target, then to the test source; ``T_move = T_kp_target @ inv(T_kp_source)``."""
     if len(demo_source_points) < 16 or len(demo_target_points) < 16:
