@@ -27,8 +27,11 @@ class GraspConfig:
 
     contact_dist_m: float = 0.10
     """Bi-KVIL: the hand is near the object below this distance."""
-    still_m: float = 0.002
+    still_m: float = 0.005
     """The palm counts as still (grasping, not yet lifting) below this motion per frame (15 fps)."""
+    max_walkback: int = 2
+    """At most this many frames between the grasp and the detected start of the object's motion
+    (the detection lags by about that much)."""
     move_thresh_m: float = 0.003
     """The source 'starts moving' once its centroid has left its rest position by this much."""
     rest_dist_m: float = 0.006
@@ -98,7 +101,8 @@ def grasp_timing(
     # walk back along the palm while it is still moving: the grasp is the last frame it was still
     thr = cfg.still_m * 15.0 / fps
     t_g = t_move
-    while t_g > 0 and hand_ok[t_g] and hand_ok[t_g - 1] and np.linalg.norm(palm[t_g, :3, 3] - palm[t_g - 1, :3, 3]) > thr:
+    while (t_g > max(0, t_move - cfg.max_walkback) and hand_ok[t_g] and hand_ok[t_g - 1]
+           and np.linalg.norm(palm[t_g, :3, 3] - palm[t_g - 1, :3, 3]) > thr):
         t_g -= 1
     if hand_dist[t_g] >= cfg.contact_dist_m:
         t_g = t_move - 1

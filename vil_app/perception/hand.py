@@ -100,9 +100,11 @@ def skin_mask(rgb: np.ndarray, points_world: np.ndarray, table: TablePlane, cfg:
     g = c[..., 1] / np.maximum(s, 1.0)
     skin = ok & ((r - ref[0]) ** 2 + (g - ref[1]) ** 2 < cfg.chroma_tolerance**2)
     h = table.height(points_world.reshape(-1, 3)).reshape(s.shape)
-    # missing depth inside a skin region still counts as skin (edges, dropouts); table: no
-    above = np.where(np.isfinite(h), h > cfg.min_height_m, True)
-    m = skin & above
+    valid = np.isfinite(h)
+    m = skin & valid & (np.where(valid, h, 0.0) > cfg.min_height_m)
+    # pixels without depth next to such skin still count (edges, dropouts); elsewhere (e.g. a
+    # skin-coloured wood table with dropouts) they do not
+    m = m | (skin & ~valid & ndimage.binary_dilation(m, iterations=2))
     lab, n = ndimage.label(m)
     if n == 0:
         return m
@@ -299,8 +301,8 @@ def calibrate_skin(samples: list[tuple[np.ndarray, np.ndarray]], table: TablePla
         if m.sum() >= cfg.min_pixels:
             c = rgb[m].astype(np.float64)
             cols.append(c / np.maximum(c.sum(1, keepdims=True), 1.0))
-    if not cols:
-        return None
+    if not cols or (len(masks) >= 3 and len(cols) < 2):
+        return None  # a hand shows up, moving, in several frames
     chroma = np.median(np.concatenate(cols), axis=0)
     rgb = chroma / chroma.max() * 230.0
     return (int(rgb[0]), int(rgb[1]), int(rgb[2]))
