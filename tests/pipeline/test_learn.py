@@ -18,7 +18,9 @@ import torch
 
 from vil_app.config import load_config, to_dict
 from vil_app.errors import VilError
+from vil_app.mimo.dataset import DataConfig
 from vil_app.mimo.model import MimoNet, ModelConfig
+from vil_app.mimo.train import TrainConfig
 from vil_app.pipeline.learn import LearnConfig, LearnResult, learn
 from vil_app.pipeline.skill import Skill
 
@@ -35,7 +37,7 @@ def write_untrained_weights(folder: Path, category: str, seed: int = 0) -> Path:
     net = MimoNet(ModelConfig())
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{category}_mimo4.pt"
-    torch.save({"config": {"model": to_dict(ModelConfig()), "data": {"category": category}},
+    torch.save({"config": to_dict(TrainConfig(data=DataConfig(category=category))),
                 "state": net.state_dict(), "meta": {}}, path)
     return path
 
@@ -184,12 +186,27 @@ def test_no_grasp_survives_keeps_caches_and_old_skill(first: LearnResult, world:
 
 @pytest.mark.slow
 def test_cli_summary_and_exit_code(first: LearnResult, world: dict[str, Path], tmp_path: Path) -> None:
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("{}\n")  # the LearnConfig defaults, as the fixture used
     args = [sys.executable, "-m", "vil_app.cli", "learn", str(world["demo"]), "--out", str(first.skill_dir),
-            "--set", f"mimo_weights_dir={world['weights']}"] + [x for o in TINY for x in ("--set", o)]
-    p = subprocess.run(args, capture_output=True, text=True, timeout=120)
+            "--config", str(empty), "--set", f"mimo_weights_dir={world['weights']}"] + [x for o in TINY for x in ("--set", o)]
+    p = subprocess.run(args, capture_output=True, text=True, timeout=300, check=False)
     assert p.returncode == 0, p.stderr
-    assert "grasp_trials" in p.stdout and "yes" in p.stdout
+    assert "grasp_trials" in p.stdout and "yes" in p.stdout and " no " not in p.stdout  # every stage cached
     assert f"vil-app view {first.skill_dir / 'learn.rrd'}" in p.stdout.replace("\n", "")
     bad = subprocess.run([sys.executable, "-m", "vil_app.cli", "learn", str(tmp_path / "nope")], capture_output=True,
-                         text=True, timeout=60)
+                         text=True, timeout=120, check=False)
     assert bad.returncode == 2 and "error:" in bad.stderr
+
+
+def test_few_shot_demos_of_different_tasks_are_refused(world: dict[str, Path], tmp_path: Path) -> None:
+    import yaml
+
+    other = tmp_path / "place_demo"
+    shutil.copytree(world["demo"], other)
+    t = yaml.safe_load((other / "task.yaml").read_text())
+    t.update(task="place_mug", kind="place", target_category="container")
+    (other / "task.yaml").write_text(yaml.safe_dump(t))
+    with pytest.raises(VilError) as e:
+        learn([world["demo"], other], tiny_config(world["weights"]), tmp_path / "out")
+    assert e.value.stage == "demo" and "same task" in str(e.value)

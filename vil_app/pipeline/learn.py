@@ -526,14 +526,16 @@ def _versions() -> dict[str, Any]:
             "torch": str(torch.__version__), "sapien": str(getattr(sapien, "__version__", "?"))}
 
 
-def _check_same_task(dems: Sequence[Demonstration]) -> None:
-    first = dems[0]
-    for d in dems[1:]:
-        if (d.task, d.kind, d.source_category, d.target_category) != (first.task, first.kind, first.source_category,
+def _check_same_task(demos: Sequence[Any]) -> None:
+    """Few-shot demos must show one task (task.yaml: task, kind, source and target category)."""
+    first = demos[0].task
+    for d in demos[1:]:
+        t = d.task
+        if (t.task, t.kind, t.source_category, t.target_category) != (first.task, first.kind, first.source_category,
                                                                      first.target_category):
-            raise VilError(f"few-shot demos must show the same task: {first.demo_path} is {first.task} "
-                           f"({first.source_category} -> {first.target_category}) but {d.demo_path} is {d.task} "
-                           f"({d.source_category} -> {d.target_category})", stage="perception")
+            raise VilError(f"few-shot demos must show the same task: {demos[0].path} is {first.task} "
+                           f"({first.kind}: {first.source_category} -> {first.target_category}) but {d.path} is "
+                           f"{t.task} ({t.kind}: {t.source_category} -> {t.target_category})", stage="demo")
 
 
 def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out_dir: str | Path | None = None,
@@ -554,6 +556,7 @@ def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out
     except VilError as e:
         e.stage = e.stage or "perception"
         raise
+    _check_same_task(demos)
     task = demos[0].task
     out = Path(out_dir) if out_dir is not None else Path("skills") / task.task
     stages_dir = out / STAGES_DIR
@@ -615,7 +618,6 @@ def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out
             refs.append(ref)
             ref_keys.append(k_ref)
             lv.log_references(rec, ref, r, i, canon_src, canon_tgt)
-        _check_same_task(dems)
         # ---- 4 candidates
         say("task-agnostic grasp candidates")
         k_cand = fingerprint("candidates", cfg.candidates, src_cat, hand_file, side, trial_cfg.preshape_thumb, seed)
