@@ -82,6 +82,12 @@ def test_train_predict_save_load(toy, tmp_path: Path) -> None:  # type: ignore[n
     res = train_on_features(feats, labels, holdout, hand.keypoints, cfg)
     assert res.metrics["holdout_auc"] > 0.85, res.metrics
     assert res.metrics["n_holdout"] == int(holdout.sum())
+    # With a validation split the epoch is picked on it, never on the held-out grasps.
+    val = np.arange(len(labels)) % 5 == 1
+    res_v = train_on_features(feats, labels, holdout, hand.keypoints, cfg, val=val)
+    assert res_v.metrics["n_val"] == int(val.sum())
+    assert res_v.metrics["n_train"] == len(labels) - int(val.sum()) - int(holdout.sum())
+    assert res_v.metrics["holdout_auc"] > 0.8
     ev = res.evaluator
     p = ev.predict(field, lat, poses[holdout])
     assert roc_auc(p, labels[holdout]) == pytest.approx(res.metrics["holdout_auc"], abs=1e-6)
@@ -147,7 +153,8 @@ def test_generate_and_train_end_to_end(tmp_path: Path, monkeypatch: pytest.Monke
     field = MimoField(MimoNet(ModelConfig()), "mug", "mimo4")
     dcfg = EvaluatorDataConfig(categories=("mug",), instances_per_category=2, grasps_per_instance=8,
                                sampler=AntipodalConfig(n_candidates=16, n_surface_points=300, max_rounds=4))
-    tcfg = EvaluatorTrainConfig(net=EvaluatorNetConfig(reduce_dim=4, hidden=(16,)), epochs=3, holdout_every=2, n_points=400)
+    tcfg = EvaluatorTrainConfig(net=EvaluatorNetConfig(reduce_dim=4, hidden=(16,)), epochs=3, holdout_every=2,
+                                n_points=400, validate=False)
     hand = load_hand()
     res = train_evaluator(dcfg, tcfg, {"mug": field}, hand.keypoints, generate=True)
     d = data_dir(dcfg)

@@ -42,7 +42,9 @@ class EvaluatorTrainConfig:
     batch: int = 256
     lr: float = 1e-3
     weight_decay: float = 1e-4
-    holdout_every: int = 5  # instances with index % holdout_every == 0 are held out
+    holdout_every: int = 5  # instances with index % holdout_every == 0 are held out (reported),
+    # index % holdout_every == 1 validate (pick the epoch) when validate, the rest train
+    validate: bool = True
     n_points: int = 1500  # object cloud size for the descriptors
     seed: int = 0
 
@@ -213,13 +215,17 @@ class EvaluatorTraining:
 def train_on_features(
     feats: np.ndarray, labels: np.ndarray, holdout: np.ndarray, keypoints: np.ndarray,
     cfg: EvaluatorTrainConfig = EvaluatorTrainConfig(), log: bool = False,
+    val: np.ndarray | None = None,
 ) -> EvaluatorTraining:
-    """BCE training on precomputed features (N, K, D) with a boolean held-out mask; the epoch
-    with the best held-out AUC is kept."""
+    """BCE training on precomputed features (N, K, D). ``holdout`` (bool mask) is only evaluated
+    at the end; ``val`` (bool mask, disjoint) picks the epoch with the best validation AUC
+    (without it the last epoch is kept). The rest is trained on."""
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     labels = np.asarray(labels, dtype=bool)
-    tr = np.nonzero(~holdout)[0]
+    val = np.zeros_like(holdout) if val is None else (np.asarray(val, dtype=bool) & ~holdout)
+    tr = np.nonzero(~holdout & ~val)[0]
+    va = np.nonzero(val)[0]
     te = np.nonzero(holdout)[0]
     if len(tr) == 0 or labels[tr].all() or not labels[tr].any():
         raise VilError("the evaluator needs successful and failed training grasps; generate more data")
@@ -244,13 +250,12 @@ def train_on_features(
             tot += float(loss.detach()) * len(b)
         net.eval()
         with torch.no_grad():
-            p_te = torch.sigmoid(net(X[te])).numpy() if len(te) else np.zeros(0)
-        auc = roc_auc(p_te, labels[te]) if len(te) else float("nan")
-        acc = float(((p_te >= 0.5) == labels[te]).mean()) if len(te) else float("nan")
-        history.append({"epoch": ep, "train_loss": tot / len(tr), "holdout_auc": auc, "holdout_acc": acc})
+            p_va = torch.sigmoid(net(X[va])).numpy() if len(va) else np.zeros(0)
+        auc = roc_auc(p_va, labels[va]) if len(va) else float("nan")
+        history.append({"epoch": ep, "train_loss": tot / len(tr), "val_auc": auc})
         if log:
-            print(f"epoch {ep:3d} loss {tot / len(tr):.4f} held-out AUC {auc:.3f} acc {acc:.3f}", flush=True)
-        score = auc if np.isfinite(auc) else -tot
+            print(f"epoch {ep:3d} loss {tot / len(tr):.4f} validation AUC {auc:.3f}", flush=True)
+        score = auc if np.isfinite(auc) else float(ep)
         if best_state is None or score > best_auc:
             best_auc = score
             best_state = {k: v.clone() for k, v in net.state_dict().items()}
@@ -265,7 +270,9 @@ def train_on_features(
         "holdout_accuracy": float(((p_te >= 0.5) == labels[te]).mean()) if len(te) else float("nan"),
         "holdout_success_rate": float(labels[te].mean()) if len(te) else float("nan"),
         "train_auc": roc_auc(p_tr, labels[tr]),
+        "val_auc": float(max((h["val_auc"] for h in history), default=float("nan"))) if len(va) else float("nan"),
         "n_train": len(tr),
+        "n_val": len(va),
         "n_holdout": len(te),
         "train_seconds": time.perf_counter() - t0,
     }
@@ -346,7 +353,8 @@ def train_evaluator(
     cache.mkdir(parents=True, exist_ok=True)
     feats = build_features(data, fields, keypoints, train_cfg.n_points, train_cfg.seed, cache=cache)
     holdout = data.indices % train_cfg.holdout_every == 0
-    result = train_on_features(feats, data.labels, holdout, keypoints, train_cfg, log=log)
+    val = (data.indices % train_cfg.holdout_every == 1) if train_cfg.validate else None
+    result = train_on_features(feats, data.labels, holdout, keypoints, train_cfg, log=log, val=val)
     n_by_cat = {c: int((data.categories == c).sum()) for c in data_cfg.categories}
     held = {c: int((holdout & (data.categories == c)).sum()) for c in data_cfg.categories}
     variants = sorted({getattr(f, "variant", "") for f in fields.values()})
@@ -371,7 +379,7 @@ def model_card(metrics: dict, train_cfg: EvaluatorTrainConfig, data_cfg, n_by_ca
         f"- training config: `{json.dumps(to_dict(train_cfg))}`",
         f"- wall time (features + training, 2-core CPU shared with other jobs): {seconds:.0f} s",
         "",
-        "## Held-out instances (every instance with index % holdout_every == 0)",
+        "## Held-out instances (index % holdout_every == 0; the epoch was picked on index % holdout_every == 1)",
         "",
         "| metric | value |",
         "|---|---|",
