@@ -171,3 +171,12 @@ def test_generate_and_train_end_to_end(tmp_path: Path, monkeypatch: pytest.Monke
     np.testing.assert_allclose(again.metrics["train_auc"], res.metrics["train_auc"])
     with pytest.raises(VilError, match="no MIMO field"):
         train_evaluator(dcfg, tcfg, {}, hand.keypoints, generate=False)
+    # The evaluator refuses a MIMO model it was not trained on.
+    lat = field.encode(np.random.default_rng(0).normal(size=(200, 3)) * 0.04)
+    assert res.evaluator.predict(field, lat, data.poses[:2]).shape == (2,)
+    other = MimoField(MimoNet(ModelConfig()), "mug", "mimo4")
+    with pytest.raises(VilError, match="another mug MIMO model"):
+        res.evaluator.predict(other, other.encode(np.random.default_rng(0).normal(size=(200, 3)) * 0.04), data.poses[:2])
+    bottle = MimoField(MimoNet(ModelConfig()), "bottle", "mimo4")
+    with pytest.raises(VilError, match="category 'bottle'"):
+        res.evaluator.predict(bottle, lat, data.poses[:2])

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -108,6 +109,14 @@ class GraspEvaluator:
         if mimo.descriptor_dim != self.net.descriptor_dim:
             raise VilError(f"the evaluator was trained on {self.net.descriptor_dim}-d MIMO descriptors, "
                            f"this MIMO model gives {mimo.descriptor_dim}-d; retrain it (vil-app train-evaluator)")
+        known = self.meta.get("field_fingerprints", {})
+        cat = getattr(mimo, "category", "")
+        if known and cat not in known:
+            raise VilError(f"the grasp evaluator was not trained with a MIMO model of category {cat!r} "
+                           f"(trained: {', '.join(sorted(known))}); retrain it: vil-app train-evaluator --ship")
+        if known and field_fingerprint(mimo) != known[cat]:
+            raise VilError(f"the grasp evaluator was trained on another {cat} MIMO model than the one loaded; "
+                           "retrain it: vil-app train-evaluator --ship")
 
     def features(self, mimo, latent, poses: np.ndarray, batch: int = 128) -> np.ndarray:  # type: ignore[no-untyped-def]
         """(N, K, D) descriptors of the keypoints moved by each pose ``(N, 4, 4)``."""
@@ -170,6 +179,23 @@ class GraspEvaluator:
         }
         with atomic_path(Path(path)) as tmp:
             torch.save(payload, tmp)
+
+
+_FINGERPRINTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def field_fingerprint(mimo) -> str:  # type: ignore[no-untyped-def]
+    """Short hash of a MIMO network's parameters (the evaluator checks it was trained on it)."""
+    import hashlib
+
+    key = mimo.net
+    if key not in _FINGERPRINTS:
+        h = hashlib.sha1()
+        for name, t in sorted(mimo.net.state_dict().items()):
+            h.update(name.encode())
+            h.update(t.detach().cpu().contiguous().numpy().tobytes())
+        _FINGERPRINTS[key] = h.hexdigest()[:16]
+    return _FINGERPRINTS[key]
 
 
 def _orthonormal(R: np.ndarray) -> np.ndarray:
@@ -359,7 +385,8 @@ def train_evaluator(
     held = {c: int((holdout & (data.categories == c)).sum()) for c in data_cfg.categories}
     variants = sorted({getattr(f, "variant", "") for f in fields.values()})
     result.evaluator.meta.update({"variant": ",".join(variants), "categories": list(data_cfg.categories),
-                                  "n_by_category": n_by_cat, "holdout_by_category": held})
+                                  "n_by_category": n_by_cat, "holdout_by_category": held,
+                                  "field_fingerprints": {c: field_fingerprint(f) for c, f in fields.items()}})
     return result
 
 
