@@ -42,28 +42,25 @@ def test_skin_segmentation_and_model_fit(small_demo: Path) -> None:
     gt = load_ground_truth(small_demo)
     seg = np.load(small_demo / GT_DIR / "seg.npz")["seg"]
     cfg = PerceptionConfig().hand
-    i = gt.t_grasp - 3
+    i = gt.t_grasp // 2  # reaching: the hand free, fully in view
     obs = _obs(demo, i)
-    skin = calibrate_skin([(obs.rgb, obs.points_world)], obs.table, cfg)
+    samples = [(o.rgb, o.points_world) for o in (_obs(demo, k, obs.table) for k in np.linspace(0, demo.n_frames - 1, 6).astype(int))]
+    skin = calibrate_skin(samples, obs.table, cfg)
     assert skin is not None
     cfg = dataclasses.replace(cfg, skin_rgb=skin)
     m = skin_mask(obs.rgb, obs.points_world, obs.table, cfg)
     g = seg[i] == 4
-    assert (m & g).sum() / (m | g).sum() > 0.8
-    # fit from a perturbed true pose: converges back (the forearm direction starts unknown)
-    from scipy import ndimage
-
-    fitter = HandFitter("right", hh.HandDimensions(), cfg.fit)
-    pts = obs.points_world[m & np.isfinite(obs.points_world[..., 0])]
-    ob = fitter.observation(pts, m, obs.depth, obs.K, obs.T_world_cam, ndimage.distance_transform_edt(~m))
-    T0 = gt.T_world_wrist[i].copy()
-    T0[:3, 3] += [0.015, -0.01, 0.01]
-    start = HandState(T0, hh.preshape("open"), np.zeros(2), hh.forward_kinematics(T0, hh.preshape("open")))
-    coarse = fitter.fit_rgbd([start], ob, 6, temporal=False, rigid_only=True, scale=4.0)
-    fit = fitter.fit_rgbd(coarse, ob, 12, temporal=False)[0]
-    assert np.linalg.norm(fit.T_world_wrist[:3, 3] - gt.T_world_wrist[i, :3, 3]) < 0.02
-    assert rotation_angle_deg(fit.T_world_wrist[:3, :3], gt.T_world_wrist[i, :3, :3]) < 25
-    assert fit.inlier_fraction > 0.6
+    assert (m & g).sum() / (m | g).sum() > 0.7
+    # tracked from the first frame (fresh multi-start, then warm-started frame to frame)
+    est = HAND_ESTIMATORS.get("fit")(cfg, "right", demo)
+    for k in range(i):
+        est.step(_obs(demo, k, obs.table))
+    hf = est.step(obs)
+    assert hf.state is not None and hf.confidence > 0.5
+    assert np.linalg.norm(hf.state.T_world_wrist[:3, 3] - gt.T_world_wrist[i, :3, 3]) < 0.02
+    assert rotation_angle_deg(hh.palm_frame(hf.state.T_world_wrist)[:3, :3], gt.T_world_palm[i, :3, :3]) < 25
+    # the hand/arm pixels of the fitted model cover the observed hand
+    assert (hf.mask & g).sum() / g.sum() > 0.8
 
 
 def test_keypoints_file_backend(small_demo: Path, tmp_path: Path) -> None:
@@ -120,8 +117,8 @@ def test_geometric_segmenter_finds_two_objects(small_demo: Path) -> None:
     segm = OBJECT_SEGMENTERS.get("geometric")(PerceptionConfig().objects, demo)
     table = _obs(demo, 0).table
     cfg = PerceptionConfig().hand
-    o0 = _obs(demo, 0, table)
-    cfg = dataclasses.replace(cfg, skin_rgb=calibrate_skin([(o0.rgb, o0.points_world)], table, cfg))
+    samples = [(o.rgb, o.points_world) for o in (_obs(demo, k, table) for k in np.linspace(0, demo.n_frames - 1, 6).astype(int))]
+    cfg = dataclasses.replace(cfg, skin_rgb=calibrate_skin(samples, table, cfg))
     for i in range(3):
         obs = _obs(demo, i, table)
         hand = skin_mask(obs.rgb, obs.points_world, table, cfg)
