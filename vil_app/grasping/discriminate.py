@@ -34,7 +34,7 @@ class DiscriminateConfig:
     n_perturb: int = 12  # perturbations of the transferred grasp
     perturb_translation: float = 0.006  # m, std of each axis
     perturb_rotation_deg: float = 6.0  # std of the rotation angle about a random axis
-    query: QueryKind = "keypoints+closing"
+    query: QueryKind = "keypoints"  # measured better than keypoints+closing on the bundled mug demos
     n_closing_queries: int = 100  # extra query points uniform in the closing region
     n_starts: int = 10  # random starts of the transfer optimisation
     iters: int = 120
