@@ -8,10 +8,10 @@ data:
   n_views: 4
   crop_px: 320  # the container is larger than the 200 px window at 0.6 m
 optim:
-  steps: 300
+  steps: 600
   batch: 8
   n_points: 512
   n_queries: 512
   lr: 0.001
-  val_every: 150
+  val_every: 200
   ckpt_every: 100
