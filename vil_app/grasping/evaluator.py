@@ -413,5 +413,16 @@ def model_card(metrics: dict, train_cfg: EvaluatorTrainConfig, data_cfg, n_by_ca
     ]
     for k, v in metrics.items():
         lines.append(f"| {k} | {v:.4f} |" if isinstance(v, float) else f"| {k} | {v} |")
-    lines += ["", "Reproduce: `vil-app train-evaluator --ship` (resumes the cached trials).", ""]
+    rate = float(metrics.get("holdout_success_rate", float("nan")))
+    auc = float(metrics.get("holdout_auc", float("nan")))
+    lines += [
+        "",
+        f"Target held-out AUC >= 0.85: {'met' if auc >= 0.85 else 'NOT met'} ({auc:.3f}). "
+        f"Accuracy of always predicting the majority class on the held-out grasps: {max(rate, 1 - rate):.3f} "
+        "(the network's threshold 0.5 is set for balanced classes: BCE with pos_weight).",
+        "",
+        "Reproduce: `vil-app train-evaluator --ship` (resumes the cached trials; more instances with "
+        "`--instances N`).",
+        "",
+    ]
     return "\n".join(lines)
