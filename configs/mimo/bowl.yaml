@@ -7,10 +7,10 @@ data:
   n_val: 16
   n_views: 4
 optim:
-  steps: 600
+  steps: 300
   batch: 8
   n_points: 512
   n_queries: 512
   lr: 0.001
-  val_every: 200
+  val_every: 150
   ckpt_every: 100
