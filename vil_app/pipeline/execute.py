@@ -415,6 +415,9 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
     from vil_app.viz.blueprint import send_blueprint
     from vil_app.viz.core import close_recording, open_recording
 
+    from vil_app.robots import get_robot
+
+    get_robot(cfg.robot)  # an unknown robot is refused first, listing the known ones
     skill = Skill.load(skill_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
