@@ -6,9 +6,9 @@ mimo_variant: mimo4
 reconstruction:
   n_points: 1500
 placement:
-  n_queries: 300
-  n_starts: 10
-  iters: 120
+  n_queries: 150
+  n_starts: 8
+  iters: 100
 candidates:
   n_candidates: 200
 discriminate:

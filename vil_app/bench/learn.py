@@ -48,27 +48,32 @@ def _run_learn(demo: Path, out: Path, extra: list[str]) -> dict[str, Any]:
             "stderr_tail": p.stderr[-2000:], "stdout_tail": p.stdout[-3000:]}
 
 
+def closest_surface_points(mesh: Any, points: np.ndarray) -> np.ndarray:
+    """The closest point on ``mesh`` to each of ``points`` (N, 3) (Open3D BVH)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    q = o3d.core.Tensor(np.asarray(points, np.float32).reshape(-1, 3))
+    return scene.compute_closest_points(q)["points"].numpy().astype(np.float64)
+
+
 def demo_part(demo_dir: Path) -> str:
     """The semantic part of the source that the demonstrator grasped (ground truth: the part
     under the surface point closest to the true palm centre)."""
-    import trimesh
-
     from vil_app.demo.ground_truth import load_ground_truth
     from vil_app.objects import get_category
 
     gt = load_ground_truth(demo_dir)
     obj = get_category(gt.source.category).sample(gt.source.split, gt.source.index)
-    p, _, _ = trimesh.proximity.closest_point(obj.mesh, gt.T_obj_palm[:3, 3][None])
-    return str(obj.part_labels(np.asarray(p))[0])
+    return str(obj.part_labels(closest_surface_points(obj.mesh, gt.T_obj_palm[:3, 3][None]))[0])
 
 
 def grasp_parts(obj: Any, poses: np.ndarray, hand: Any) -> np.ndarray:
     """Part label of the object surface point closest to each grasp's centre."""
-    import trimesh
-
     c = np.einsum("nij,j->ni", poses[:, :3, :3], np.asarray(hand.grasp_centre_nominal)) + poses[:, :3, 3]
-    p, _, _ = trimesh.proximity.closest_point(obj.mesh, c)
-    return obj.part_labels(np.asarray(p))
+    return obj.part_labels(closest_surface_points(obj.mesh, c))
 
 
 def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int, seed: int, workers: int,

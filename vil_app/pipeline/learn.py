@@ -97,10 +97,11 @@ class ReconstructionConfig:
 class PlacementConfig:
     """R-NDF relational transfer of the demonstrated placement to the canonical objects."""
 
-    n_queries: int = 300
+    n_queries: int = 150  # R-NDF uses 500; on 2 CPU cores each query costs (measured: ~0.8 s per
+    # iteration for 10 starts x 300 queries on the shared machine)
     sigma: float = 0.025  # m, Gaussian query set around the keypoint
-    n_starts: int = 10
-    iters: int = 120
+    n_starts: int = 8
+    iters: int = 100
 
 
 @dataclass(frozen=True)
