@@ -169,7 +169,20 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
                         j = int(np.argmin(np.abs(dc - ref_desc[v][k][None]).sum(axis=1)))
                         e = keypoint_error_m(cand[j], np.asarray(inst.keypoints[name]), T_wo, sym)
                         a.setdefault("corr_mm", []).append(e * 1000.0)
+                    # diagnostic upper bound: the same with the instance's complete true surface
+                    full = apply_T(T_wo, trimesh.sample.sample_surface(inst.mesh, 1500, seed=seed + i)[0])
+                    lat_f = f.encode(full)
+                    cand_f = np.concatenate([full, rng.uniform(full.min(0) - 0.01, full.max(0) + 0.01, size=(4000, 3))])
+                    dcf = f.point_descriptors(lat_f, cand_f)
+                    for k, name in enumerate(kp_names):
+                        j = int(np.argmin(np.abs(dcf - ref_desc[v][k][None]).sum(axis=1)))
+                        e = keypoint_error_m(cand_f[j], np.asarray(inst.keypoints[name]), T_wo, sym)
+                        a.setdefault("corr_full_mm", []).append(e * 1000.0)
                     if cat_name in TRANSFER_CATEGORIES:
+                        rf = transfer_pose(f, ref_pts, semantic_grasp(ref), X, full, n_starts=10, iters=60, seed=seed + i)
+                        pe, ae = pose_error(rf.T, semantic_grasp(inst), T_wo, sym)
+                        a.setdefault("transfer_full_success", []).append(pe < POS_TOL_M and ae < ANG_TOL_DEG)
+                        a.setdefault("transfer_full_pos_mm", []).append(pe * 1000.0)
                         res = transfer_pose(f, ref_pts, semantic_grasp(ref), X, P_r, n_starts=10, iters=60,
                                             seed=seed + i)
                         pe, ae = pose_error(res.T, semantic_grasp(inst), T_wo, sym)
@@ -211,8 +224,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
 def markdown_table(results: dict[str, Any]) -> str:
     rows = ["| category | variant | IoU test | IoU ood | Chamfer-L1 test (mm) | Chamfer-L1 ood (mm) | "
             "keypoint corr. (mm) | transfer success | transfer pos / ang err | time per transfer (s, incl. recon) | "
-            "equivariance (rel.) | occupancy q/s | descriptor q/s |",
-            "|" + "---|" * 13]
+            "equivariance (rel.) | occupancy q/s | descriptor q/s | corr. full cloud (mm) | transfer success full cloud |",
+            "|" + "---|" * 15]
     for c, per in results["per_category"].items():
         for v, d in per.items():
             g = lambda k, s="{:.3f}": s.format(d[k]) if d.get(k) is not None else "-"
@@ -220,7 +233,8 @@ def markdown_table(results: dict[str, Any]) -> str:
             rows.append(f"| {c} | {v} | {g('iou_test')} | {g('iou_ood')} | {g('chamfer_mm_test', '{:.1f}')} | "
                         f"{g('chamfer_mm_ood', '{:.1f}')} | {g('corr_mm', '{:.1f}')} | {g('transfer_success', '{:.2f}')} | "
                         f"{err} | {g('transfer_total_s', '{:.2f}')} | {g('equivariance_rel', '{:.1e}')} | "
-                        f"{g('occupancy_qps', '{:.0f}')} | {g('descriptor_qps', '{:.0f}')} |")
+                        f"{g('occupancy_qps', '{:.0f}')} | {g('descriptor_qps', '{:.0f}')} | "
+                        f"{g('corr_full_mm', '{:.1f}')} | {g('transfer_full_success', '{:.2f}')} |")
     return "\n".join(rows) + "\n"
 
 
