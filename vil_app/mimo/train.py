@@ -95,6 +95,14 @@ class TrainStep(nn.Module):
         return self.net.losses(self.net.encode(pts), q, targets)
 
 
+def _resumable(saved: dict, now: dict) -> bool:
+    """A checkpoint resumes under the same config, or with more ``optim.steps`` (a longer run;
+    the cosine schedule is then stretched to the new length)."""
+    a = {**saved, "optim": {k: v for k, v in saved["optim"].items() if k != "steps"}}
+    b = {**now, "optim": {k: v for k, v in now["optim"].items() if k != "steps"}}
+    return a == b and now["optim"]["steps"] >= saved["optim"]["steps"]
+
+
 def _lr(cfg: OptimConfig, step: int) -> float:
     a = 0.5 * (1 + math.cos(math.pi * min(step / max(cfg.steps, 1), 1.0)))
     return cfg.lr * (cfg.lr_final_frac + (1 - cfg.lr_final_frac) * a)
@@ -170,8 +178,9 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     step, elapsed, history = 0, 0.0, []
     if resume and ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location=device, weights_only=False)
-        if ck["config"] != to_dict(cfg):
-            raise VilError(f"{ckpt_path} was made with a different config; start a new --out")
+        if not _resumable(ck["config"], to_dict(cfg)):
+            raise VilError(f"{ckpt_path} was made with a different config (only optim.steps may grow "
+                           "to continue a run); start a new --out")
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
         step, elapsed, history = ck["step"], ck["elapsed_s"], ck["history"]
