@@ -270,7 +270,7 @@ def _decimate(mesh: trimesh.Trimesh, max_faces: int, tolerance: float) -> trimes
         return mesh
     man = trimesh_to_manifold(mesh)
     tol = tolerance
-    for _ in range(12):
+    for _ in range(40):  # the tolerance grows geometrically, so the face budget is always met
         simp = man.simplify(tol)
         if simp.num_tri() <= max_faces:
             return manifold_to_trimesh(simp)
