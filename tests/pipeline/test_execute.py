@@ -20,8 +20,8 @@ from vil_app.viz.core import read_entity_paths
 TINY_LEARN = [
     "candidates.n_candidates=40", "discriminate.top_k=12", "discriminate.n_starts=4", "discriminate.iters=20",
     "discriminate.n_perturb=2", "placement.n_starts=2", "placement.iters=10", "placement.n_queries=64",
-    "sim.record_trials=1", "sim.relevance=grasp", "reconstruction.mise.resolution_0=8",
-    "reconstruction.n_points=500", "gmm.k_max=2", "gmm.n_init=2",
+    "sim.record_trials=1", "sim.relevance=grasp", "reconstruction.n_points=500", "gmm.k_max=2",
+    "gmm.n_init=2", "gmm.robust_copies=2",
 ]
 TINY_EXECUTE = ["trials=1", "grasp_samples=4", "use_evaluator=false", "object_transfer_iters=10",
                 "object_transfer_starts=2", "grasp_transfer_iters=5", "completion_points=500"]

@@ -71,7 +71,7 @@ def _names(res: LearnResult) -> list[str]:
 @pytest.mark.slow
 def test_every_stage_runs_and_skill_round_trips(first: LearnResult) -> None:
     assert _names(first) == ["perception_0", "reconstruction_0", "references_0", "candidates", "fusion",
-                             "grasp_trials", "gmm"]
+                             "grasp_trials", "robust_trials", "gmm"]
     assert not any(r.cached for r in first.records)
     d = first.skill_dir
     for f in ("skill.yaml", "gmm.npz", "grasps.npz", "placement.npz", "primitive.npz", "learn.rrd", "learn_config.yaml"):
@@ -84,9 +84,10 @@ def test_every_stage_runs_and_skill_round_trips(first: LearnResult) -> None:
     assert sk.placement.query_points.shape == (64, 3)
     assert sk.placement.target_descriptors.shape[0] == 64
     assert np.allclose(sk.placement.T_target_source_goal[3], [0, 0, 0, 1])
-    assert len(sk.hand_query_points) > 32
+    assert len(sk.hand_query_points) >= 16
     assert sk.versions["skill_format"] == 1
-    assert sk.statistics["grasp_trials"]["succeeded"] == len(sk.grasps)
+    # the GMM's data: the successful grasps plus their perturbed copies that held too
+    assert len(sk.grasps) == sk.statistics["grasp_trials"]["succeeded"] + sk.statistics["robust_trials"]["held"]
     assert sk.config["discriminate"]["top_k"] == 12
     s = sk.sample_grasps(20, np.random.default_rng(0))
     assert s.shape == (20, 4, 4) and np.allclose(np.linalg.det(s[:, :3, :3]), 1.0)

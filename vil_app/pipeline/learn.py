@@ -124,6 +124,12 @@ class GmmConfig:
     k_max: int = 4
     n_init: int = 3
     max_iter: int = 100
+    robust_copies: int = 8
+    """Perturbed copies of each task-relevant grasp re-tried in the grasp trial; the ones that
+    hold join the GMM's data. Simulated grasps are fragile, and a GMM fitted to isolated
+    successes samples between them; the copies give it the spread that really holds."""
+    robust_trans_std: float = 0.003
+    robust_rot_std_deg: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -676,14 +682,22 @@ def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out
         # ---- 8 GMM
         say("Riemannian GMM")
         idx = np.nonzero(relevant)[0]
-        if len(idx) < 2:
-            # one successful grasp: the GMM gets it and a mirror-free copy would be fake; ask for more
-            raise VilError(f"only {len(idx)} successful, task-relevant grasp; a GMM needs at least 2 (raise "
-                           "discriminate.top_k or sim.max_rearrange)", stage="gmm")
         g = cfg.gmm
-        k_gmm = fingerprint("gmm", k_rel, g, seed)
-        gm = run_stage(Stage("gmm", lambda: GmmStage(fit_rgmm(fus.poses[idx], (g.k_min, min(g.k_max, len(idx))), seed,
-                                                              g.n_init, g.max_iter), fus.poses[idx], idx),
+        say(f"robustness trials ({len(idx)} x {g.robust_copies} perturbed copies)")
+        k_rob = fingerprint("robust_trials", k_rel, g.robust_copies, g.robust_trans_std, g.robust_rot_std_deg,
+                            trial_cfg, seed)
+        rob = run_stage(Stage("robust_trials", lambda: _robust_trials(canon_src, fus.poses[idx], trial_cfg, cfg, seed),
+                              lambda x, d: x.save(d), RobustGrasps.load,
+                              lambda x: {"tried": int(len(x.success)), "held": int(x.success.sum())}),
+                        stages_dir, k_rob, force, records)
+        data = np.concatenate([fus.poses[idx], rob.poses[rob.success]])
+        src_idx = np.concatenate([idx, idx[rob.parent[rob.success]]])
+        if len(data) < 2:
+            raise VilError(f"only {len(data)} grasp held through the task and its perturbed re-trials; a GMM needs "
+                           "at least 2 (raise discriminate.top_k or sim.max_rearrange)", stage="gmm")
+        k_gmm = fingerprint("gmm", k_rob, g, seed)
+        gm = run_stage(Stage("gmm", lambda: GmmStage(fit_rgmm(data, (g.k_min, min(g.k_max, len(data))), seed,
+                                                              g.n_init, g.max_iter), data, src_idx),
                              lambda x, d: x.save(d), GmmStage.load,
                              lambda x: {"grasps": len(x.poses), "components": x.gmm.n_components}),
                        stages_dir, k_gmm, force, records)
@@ -785,6 +799,37 @@ def _rearrange_trials(kind: str, source: Any, target: Any, fus: Fusion, gt: Tria
     for i, (s, r) in zip(order, out):
         success[i], reason[i], tested[i] = s, r, True
     return TrialOutcomes(success, reason, tested, time.perf_counter() - t0)
+
+
+@dataclass(frozen=True, eq=False)
+class RobustGrasps:
+    """Perturbed copies of the task-relevant grasps (``parent``: index into them) and whether
+    each held in the grasp trial."""
+
+    poses: np.ndarray
+    parent: np.ndarray
+    success: np.ndarray
+
+    def save(self, d: Path) -> None:
+        atomic_save_npz(d / "robust.npz", poses=self.poses, parent=self.parent, success=self.success)
+
+    @classmethod
+    def load(cls, d: Path) -> "RobustGrasps":
+        with np.load(d / "robust.npz") as z:
+            return cls(np.array(z["poses"]), np.array(z["parent"]), np.array(z["success"]))
+
+
+def _robust_trials(obj: Any, poses: np.ndarray, trial_cfg: GraspTrialConfig, cfg: LearnConfig, seed: int) -> RobustGrasps:
+    from vil_app.grasping.discriminate import perturb
+
+    g = cfg.gmm
+    rng = np.random.default_rng([seed, 7])
+    if len(poses) == 0 or g.robust_copies == 0:
+        return RobustGrasps(np.zeros((0, 4, 4)), np.zeros(0, np.int64), np.zeros(0, bool))
+    copies = np.concatenate([perturb(T, g.robust_copies, rng, g.robust_trans_std, g.robust_rot_std_deg) for T in poses])
+    parent = np.repeat(np.arange(len(poses)), g.robust_copies)
+    res = run_grasp_trials(obj, copies, trial_cfg, seed=seed + 1, workers=cfg.workers)
+    return RobustGrasps(copies, parent, np.array([r.success for r in res], dtype=bool))
 
 
 def clear_cache(out_dir: str | Path) -> None:
