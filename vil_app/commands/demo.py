@@ -84,15 +84,11 @@ def register(app: typer.Typer) -> None:
         cfg = SynthConfig(task=task, seed=seed, resolution=resolution, split=split, rgb_format=rgb_format,  # type: ignore[arg-type]
                           rrd=rrd, speed=speed, command=cmd)
         res = generate_demo(cfg, out, progress=True)
-        gt = res.ground_truth
         t = Table(title=f"synthetic demo {task}", show_header=False)
         t.add_row("directory", str(res.path))
         t.add_row("frames", f"{res.n_frames} at {cfg.fps:g} fps ({res.n_frames / cfg.fps:.2f} s)")
-        t.add_row("source", f"{gt.source.name}")
-        t.add_row("target", f"{gt.target.name}")
-        t.add_row("grasp", f"{gt.grasp_type} at frame {gt.t_grasp}, task reached at frame {gt.t_release}")
-        t.add_row("finger penetration", f"{res.max_finger_penetration_m * 1000:.1f} mm (max)")
-        t.add_row("time", f"{res.seconds:.1f} s")
+        for name, value in res.summary():
+            t.add_row(name, value)
         if rrd:
             t.add_row("recording", str(res.path / "synth_demo.rrd"))
         Console().print(t)

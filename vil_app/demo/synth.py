@@ -382,6 +382,17 @@ class SynthResult:
     min_hand_table_clearance_m: float
     seconds: float
 
+    def summary(self) -> list[tuple[str, str]]:
+        """Rows describing the generated demo, for the terminal."""
+        gt = self.ground_truth
+        return [
+            ("source", gt.source.name),
+            ("target", gt.target.name),
+            ("grasp", f"{gt.grasp_type} at frame {gt.t_grasp}, task reached at frame {gt.t_release}"),
+            ("finger penetration", f"{self.max_finger_penetration_m * 1000:.1f} mm (max)"),
+            ("time", f"{self.seconds:.1f} s"),
+        ]
+
 
 def _sample_objects(task: SynthTask, split: str, rng: np.random.Generator) -> tuple[ObjectInstance, ObjectInstance, int, int]:
     from vil_app.objects import get_category

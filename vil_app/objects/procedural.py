@@ -13,6 +13,8 @@ guarantees a closed, oriented 2-manifold result; every builder checks the result
 
 from __future__ import annotations
 
+import abc
+
 import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -150,7 +152,7 @@ def surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     return scene.compute_distance(q).numpy().astype(np.float64)
 
 
-class ProceduralCategory:
+class ProceduralCategory(abc.ABC):
     """Base of the procedural categories: seeded sampling, splits, parameter-driven building.
 
     A subclass sets ``name``, ``PARAMS``, ``PART_NAMES`` and implements ``build_shape`` (params ->
@@ -233,14 +235,16 @@ class ProceduralCategory:
                 labels[near] = self.label_regions_geometric(instance, pts[near])
         return labels.astype(str)
 
-    # -- to implement -----------------------------------------------------------------------
+    # -- each category implements these ----------------------------------------------------------
+    @abc.abstractmethod
     def build_shape(self, p: dict[str, float]) -> tuple[trimesh.Trimesh, dict[str, np.ndarray]]:
-        raise NotImplementedError
+        """The watertight mesh and the semantic keypoints for parameters ``p``."""
 
+    @abc.abstractmethod
     def label_regions(self, p: Mapping[str, float], points: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """Part names of surface points of the instance with parameters ``p``."""
 
+    @abc.abstractmethod
     def label_regions_geometric(self, instance: ObjectInstance, points: np.ndarray) -> np.ndarray:
         """Part labels for an instance without generator parameters (an imported mesh), from its
         geometry alone."""
-        raise NotImplementedError
