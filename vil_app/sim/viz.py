@@ -45,22 +45,14 @@ def log_grasp_trial(
     if trace is None:
         raise ValueError("the trial was not recorded; run it with record=True")
     log_mesh(rec, f"{root}/object", obj_mesh, color=(200, 180, 120), static=True)
-    meshes = urdf_link_meshes(Path(robots_dir()) / "armar_de_hand" / f"armar_de_hand_{side}.urdf")
-    for name in trace.link_poses:
-        if name in meshes:
-            log_mesh(rec, f"{root}/hand/{name}", meshes[name], color=(90, 110, 160), static=True)
+    meshes = _log_hand_meshes(rec, root, trace.link_poses, side)
     last_phase = None
     for k, t in enumerate(trace.times):
         _set_time(rec, t)
         log_pose(rec, f"{root}/object", trace.T_world_obj[k])
-        for name, poses in trace.link_poses.items():
-            if name in meshes:
-                log_pose(rec, f"{root}/hand/{name}", poses[k])
         for j, v in enumerate(trace.finger_q[k]):
             rec.log(f"{root}/hand_state/q{j:02d}", rr.Scalars([float(v)]))
-        if trace.phase[k] != last_phase:
-            rec.log(f"{root}/phase", rr.TextLog(trace.phase[k]))
-            last_phase = trace.phase[k]
+        last_phase = _log_hand_step(rec, root, trace, meshes, k, last_phase)
     rec.log(
         f"{root}/result",
         rr.TextLog(
@@ -84,23 +76,36 @@ def log_rearrange_trial(
         raise ValueError("the trial was not recorded; run it with record=True")
     log_mesh(rec, f"{root}/source", source_mesh, color=(200, 180, 120), static=True)
     log_mesh(rec, f"{root}/target", target_mesh, color=(120, 170, 200), static=True)
-    meshes = urdf_link_meshes(Path(robots_dir()) / "armar_de_hand" / f"armar_de_hand_{side}.urdf")
-    for name in trace.link_poses:
-        if name in meshes:
-            log_mesh(rec, f"{root}/hand/{name}", meshes[name], color=(90, 110, 160), static=True)
+    meshes = _log_hand_meshes(rec, root, trace.link_poses, side)
     last_phase = None
     for k, t in enumerate(trace.times):
         _set_time(rec, t)
         log_pose(rec, f"{root}/source", trace.T_world_source[k])
         log_pose(rec, f"{root}/target", trace.T_world_target[k])
-        for name, poses in trace.link_poses.items():
-            if name in meshes:
-                log_pose(rec, f"{root}/hand/{name}", poses[k])
-        if trace.phase[k] != last_phase:
-            rec.log(f"{root}/phase", rr.TextLog(trace.phase[k]))
-            last_phase = trace.phase[k]
+        last_phase = _log_hand_step(rec, root, trace, meshes, k, last_phase)
     rec.log(f"{root}/result", rr.TextLog(f"{result.reason}"))
 
+
+
+def _log_hand_meshes(rec: rr.RecordingStream, root: str, link_names: object, side: str) -> dict[str, trimesh.Trimesh]:
+    """Static meshes of the floating hand's links that a trace records, under ``<root>/hand``."""
+    meshes = urdf_link_meshes(Path(robots_dir()) / "armar_de_hand" / f"armar_de_hand_{side}.urdf")
+    for name in link_names:  # type: ignore[attr-defined]
+        if name in meshes:
+            log_mesh(rec, f"{root}/hand/{name}", meshes[name], color=(90, 110, 160), static=True)
+    return meshes
+
+
+def _log_hand_step(rec: rr.RecordingStream, root: str, trace: object, meshes: dict, k: int,
+                   last_phase: str | None) -> str:
+    """Hand link poses of sample ``k`` of a trace, and its phase when it changed."""
+    for name, poses in trace.link_poses.items():  # type: ignore[attr-defined]
+        if name in meshes:
+            log_pose(rec, f"{root}/hand/{name}", poses[k])
+    phase = trace.phase[k]  # type: ignore[attr-defined]
+    if phase != last_phase:
+        rec.log(f"{root}/phase", rr.TextLog(phase))
+    return phase
 
 def log_robot_state(
     rec: rr.RecordingStream,
