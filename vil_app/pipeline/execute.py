@@ -100,29 +100,20 @@ class ExecuteReport:
 
 
 class _EpisodeLogger:
-    """Logs the robot's links and the objects on ``sim_time`` every few physics steps."""
+    """Logs the robot's links, the objects and the palm on ``sim_time`` every few physics steps."""
 
     def __init__(self, rec: Any, sim: Any, every: int, t_offset: float, side: str) -> None:
-        from vil_app.viz.core import log_mesh
-
         self.rec, self.every, self.t_offset, self.side = rec, every, t_offset, side
-        self.links = [l for l in sim.links if l.name in sim.robot.link_meshes]
-        for l in self.links:
-            log_mesh(rec, f"execute/world/robot/{l.name}", sim.robot.link_meshes[l.name], (120, 120, 135))
-        for name, (obj, _) in sim.objects.items():
-            log_mesh(rec, f"execute/world/objects/{name}", obj.mesh, (200, 80, 60) if name == "source" else (70, 120, 210))
+        self.logged: set[str] = set()
+        self(sim, force=True)
 
-    def __call__(self, sim: Any) -> None:
-        if sim.n_steps % self.every:
+    def __call__(self, sim: Any, force: bool = False) -> None:
+        if sim.n_steps % self.every and not force:
             return
-        from vil_app.sim.scene import T_from_pose
-        from vil_app.viz.core import log_pose, set_sim_time
+        from vil_app.sim.viz import log_robot_state
 
-        set_sim_time(self.rec, self.t_offset + sim.time)
-        for l in self.links:
-            log_pose(self.rec, f"execute/world/robot/{l.name}", T_from_pose(l.entity_pose))
-        for name in sim.objects:
-            log_pose(self.rec, f"execute/world/objects/{name}", sim.object_pose(name))
+        self.logged = log_robot_state(self.rec, sim, camera_root=None, meshes_logged=self.logged,
+                                      time_offset=self.t_offset)
         palm = sim.link_pose(f"{self.side}_palm")
         self.rec.log("execute/world/palm", _rr().Points3D([palm[:3, 3]], radii=0.004, colors=[[250, 200, 0]]))
 

@@ -113,15 +113,16 @@ def log_robot_state(
     root: str = "execute/world",
     camera_root: str | None = "execute/head_camera",
     meshes_logged: set[str] | None = None,
+    time_offset: float = 0.0,
 ) -> set[str]:
     """Log the robot's links, the objects and (optionally) a head camera frame at the sim's
-    current time. Returns the set of entities whose static meshes are logged (pass it back in to
+    current time (plus ``time_offset``, to put several episodes on one timeline). Returns the set of entities whose static meshes are logged (pass it back in to
     avoid re-logging them)."""
     from vil_app.sim.scene import T_from_pose
     from vil_app.viz.rgbd import log_rgbd
 
     done = set() if meshes_logged is None else meshes_logged
-    _set_time(rec, sim.time)
+    _set_time(rec, time_offset + sim.time)
     robot = sim.robot
     for link in sim.links:
         mesh = robot.link_meshes.get(link.name)
