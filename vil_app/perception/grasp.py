@@ -9,6 +9,15 @@ source stays at its final pose (placed and let go, or held at the pouring pose).
 Object frames: the observed source cloud has no canonical frame, so its frame is defined as the
 world axes moved to the centroid of the source's fused cloud at t_g (``T_world_source``); the
 target's likewise at t_T. The grasp pose is the palm (docs/hand_frame.md) in that source frame.
+
+The source's motion t_g -> t_T (:func:`register_motion`): the per-frame track drifts while the
+object is held (hand occlusion, a partial near-symmetric view each frame) and the hand's motion
+carries the hand fit's errors at both frames (10-25 deg at t_g in side grasps), so neither is
+used as it is. The source's clean pre-grasp view (pooled while it rests, moved to t_g) is
+registered onto the points seen near it in the frames where it rests from t_T on (hand and
+target pixels removed), by robust point-to-plane Levenberg-Marquardt with the hand's motion as a
+weak prior: the clouds fix what they show (position, the axis of a bottle), the prior what they
+cannot (the turn of a symmetric object about its axis).
 """
 
 from __future__ import annotations
