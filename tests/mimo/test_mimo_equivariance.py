@@ -10,10 +10,11 @@ from vil_app.mimo.field import MimoField
 from vil_app.mimo.model import VARIANTS, MimoNet, ModelConfig
 
 
+@pytest.mark.parametrize("local_to", ["trunk", "heads"])
 @pytest.mark.parametrize("variant", VARIANTS.names())
-def test_descriptor_equivariance(variant: str) -> None:
+def test_descriptor_equivariance(variant: str, local_to: str) -> None:
     torch.manual_seed(0)
-    field = MimoField(MimoNet(ModelConfig(variant=variant)), "box", variant)
+    field = MimoField(MimoNet(ModelConfig(variant=variant, local_to=local_to)), "box", variant)
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(400, 3)) * np.array([0.05, 0.03, 0.08])
     q = rng.normal(size=(200, 3)) * 0.06
@@ -37,3 +38,23 @@ def test_descriptor_equivariance(variant: str) -> None:
     p0 = field.pose_descriptor(field.encode(pts), T[None], X)
     p1 = field.pose_descriptor(field.encode(pts @ R.T + t), (TR @ T)[None], X)
     assert np.linalg.norm(p1 - p0) / np.linalg.norm(p0) < 1e-4
+
+
+@pytest.mark.parametrize("variant", VARIANTS.names())
+def test_heads_mode_keeps_local_features_out_of_the_descriptor(variant: str) -> None:
+    """With ``local_to="heads"`` the descriptor is a function of the latent and the query only,
+    while occupancy still sees the input points near the query."""
+    from vil_app.mimo.model import Code
+
+    torch.manual_seed(0)
+    net = MimoNet(ModelConfig(variant=variant, local_to="heads")).eval()
+    pts = torch.randn(1, 300, 3)
+    q = torch.randn(1, 50, 3)
+    z = net.encode(pts).z
+    other = Code(z, pts + 0.3 * torch.randn_like(pts))
+    with torch.no_grad():
+        d0, d1 = net.descriptor(Code(z, pts), q), net.descriptor(other, q)
+        o0, o1 = net(Code(z, pts), q)["occ"], net(other, q)["occ"]
+    assert d0.shape[-1] == net.descriptor_dim
+    torch.testing.assert_close(d0, d1)
+    assert (o0 - o1).abs().max() > 1e-4

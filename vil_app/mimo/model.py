@@ -79,6 +79,11 @@ class ModelConfig:
     sdf_clamp: float = 0.5  # network units (2.5 cm at scale 20)
     fourier: int = 4  # sin/cos frequencies 2^0..2^(F-1) of the invariant query features (0 = off)
     local_k: int = 8  # nearest input points per query for the local invariant features (0 = off)
+    # where the local features enter: "trunk" (decoder input; every activation, so every
+    # descriptor, then depends on which points were sampled) or "heads" (added to the input of
+    # the occupancy and SDF heads only; the descriptor is taken from the global trunk and the
+    # ESCF/CDD/SCF heads, so it is a smooth function of the query and the latent)
+    local_to: str = "trunk"
 
 
 class VNLinear(nn.Module):
@@ -194,23 +199,45 @@ class MimoNet(nn.Module):
         self.shared = nn.ModuleList(ResFC(H) for _ in range(cfg.shared_blocks))
         self.heads = nn.ModuleDict()
         self.head_out = nn.ModuleDict()
+        self.local_in = nn.ModuleDict()
         for h in self.spec.heads:
             self.heads[h.name] = nn.ModuleList(ResFC(H) for _ in range(cfg.head_blocks))
             self.head_out[h.name] = nn.Linear(H, h.out_dim)
+            if h.name in self.local_heads:
+                self.local_in[h.name] = nn.Linear(self.local_dim, H)
         # Kendall et al. 2018: s_i = log sigma_i^2, one per branch, initialised to 0
         self.log_vars = nn.Parameter(torch.zeros(len(self.spec.heads)))
 
     @property
+    def local_heads(self) -> tuple[str, ...]:
+        """Heads that receive the local features directly (``local_to == "heads"``)."""
+        if self.cfg.local_to not in ("trunk", "heads"):
+            raise ValueError(f"local_to must be 'trunk' or 'heads', got {self.cfg.local_to!r}")
+        if self.cfg.local_to != "heads" or not self.cfg.local_k:
+            return ()
+        return tuple(h.name for h in self.spec.heads if h.name in ("occ", "sdf"))
+
+    @property
+    def local_dim(self) -> int:
+        c = self.cfg
+        return (c.latent + 1 + c.local_k) if c.local_k else 0
+
+    @property
     def input_dim(self) -> int:
         c = self.cfg
-        local = (c.latent + 1 + c.local_k) if c.local_k else 0
+        local = self.local_dim if c.local_to == "trunk" else 0
         return 2 * c.latent + 1 + 2 * c.fourier * (c.latent + 1) + local
+
+    @property
+    def descriptor_head_names(self) -> tuple[str, ...]:
+        """Heads whose activations join the descriptor (never one fed by the local features)."""
+        return tuple(n for n in self.spec.descriptor_heads if n not in self.local_heads)
 
     @property
     def descriptor_dim(self) -> int:
         H = self.cfg.hidden_dec
         d_in = self.input_dim
-        return d_in + H * (1 + self.cfg.shared_blocks) + H * self.cfg.head_blocks * len(self.spec.descriptor_heads)
+        return d_in + H * (1 + self.cfg.shared_blocks) + H * self.cfg.head_blocks * len(self.descriptor_head_names)
 
     def encode(self, pts: torch.Tensor) -> Code:
         return Code(self.encoder(pts), pts)
@@ -233,18 +260,26 @@ class MimoNet(nn.Module):
             base = torch.cat([qn, qz], dim=-1)
             for k in range(self.cfg.fourier):
                 feats += [torch.sin(base * (torch.pi * 2**k)), torch.cos(base * (torch.pi * 2**k))]
-        if self.cfg.local_k:
-            if pts is None:
-                raise ValueError("local features need the input cloud")
-            k = min(self.cfg.local_k, pts.shape[1])
-            with torch.no_grad():
-                idx = torch.cdist(q.detach().double(), pts.double(), compute_mode="donot_use_mm_for_euclid_dist") \
-                    .topk(k, dim=-1, largest=False).indices  # (B, M, k), nearest first
-            nb = torch.gather(pts, 1, idx.reshape(idx.shape[0], -1, 1).expand(-1, -1, 3)).reshape(*idx.shape, 3)
-            dist = (nb - q.unsqueeze(2)).norm(dim=-1)
-            d = nb.mean(dim=2) - q
-            feats += [torch.einsum("bmi,bci->bmc", d, zn), d.norm(dim=-1, keepdim=True), dist]
+        if self.cfg.local_k and self.cfg.local_to == "trunk":
+            feats.append(self.local_features(z, q, pts))
         return torch.cat(feats, dim=-1)
+
+    def local_features(self, z: torch.Tensor, q: torch.Tensor, pts: torch.Tensor | None) -> torch.Tensor:
+        """(B, M, local_dim): the mean offset d from x to its k nearest input points projected on
+        the normalised latent directions, |d|, and the sorted k distances (rotation invariant)."""
+        if pts is None:
+            raise ValueError("local features need the input cloud")
+        zn = z / (z.pow(2).sum(-1).mean(-1).sqrt()[:, None, None] + EPS)
+        k = min(self.cfg.local_k, pts.shape[1])
+        with torch.no_grad():
+            idx = torch.cdist(q.detach().double(), pts.double(), compute_mode="donot_use_mm_for_euclid_dist") \
+                .topk(k, dim=-1, largest=False).indices  # (B, M, k), nearest first
+        nb = torch.gather(pts, 1, idx.reshape(idx.shape[0], -1, 1).expand(-1, -1, 3)).reshape(*idx.shape, 3)
+        dist = (nb - q.unsqueeze(2)).norm(dim=-1)
+        if k < self.cfg.local_k:  # fewer input points than k: pad with the farthest distance
+            dist = torch.cat([dist, dist[..., -1:].expand(-1, -1, self.cfg.local_k - k)], dim=-1)
+        d = nb.mean(dim=2) - q
+        return torch.cat([torch.einsum("bmi,bci->bmc", d, zn), d.norm(dim=-1, keepdim=True), dist], dim=-1)
 
     def trunk(self, code: Code, q: torch.Tensor, acts: list[torch.Tensor] | None = None) -> torch.Tensor:
         x = self.invariant_input(code.z, q, code.pts)
@@ -259,7 +294,12 @@ class MimoNet(nn.Module):
                 acts.append(h)
         return h
 
-    def head(self, name: str, h: torch.Tensor, acts: list[torch.Tensor] | None = None) -> torch.Tensor:
+    def head(self, name: str, h: torch.Tensor, acts: list[torch.Tensor] | None = None,
+             local: torch.Tensor | None = None) -> torch.Tensor:
+        if name in self.local_in:
+            if local is None:
+                raise ValueError(f"head {name} needs the local features")
+            h = h + self.local_in[name](local)
         for blk in self.heads[name]:
             h = blk(h)
             if acts is not None:
@@ -269,11 +309,11 @@ class MimoNet(nn.Module):
     def forward(self, code: Code, q: torch.Tensor, heads: tuple[str, ...] | None = None) -> dict[str, torch.Tensor]:
         """Raw head outputs (occ as logits, cdd after tanh)."""
         h = self.trunk(code, q)
+        want = [s for s in self.spec.heads if heads is None or s.name in heads]
+        local = self.local_features(code.z, q, code.pts) if any(s.name in self.local_in for s in want) else None
         out = {}
-        for spec in self.spec.heads:
-            if heads is not None and spec.name not in heads:
-                continue
-            y = self.head(spec.name, h)
+        for spec in want:
+            y = self.head(spec.name, h, local=local)
             if spec.activation == "tanh":
                 y = torch.tanh(y)
             out[spec.name] = y.squeeze(-1) if spec.out_dim == 1 else y
@@ -283,7 +323,7 @@ class MimoNet(nn.Module):
         """L2-normalised concatenated activations (B, M, D)."""
         acts: list[torch.Tensor] = []
         h = self.trunk(code, q, acts)
-        for name in self.spec.descriptor_heads:
+        for name in self.descriptor_head_names:
             self.head(name, h, acts)
         d = torch.cat(acts, dim=-1)
         return d * torch.rsqrt(d.pow(2).sum(-1, keepdim=True) + 1e-12)
