@@ -72,3 +72,29 @@ def test_ddp_two_processes_agree(cache: Path, tmp_path: Path) -> None:
     rep = json.loads((out / "ddp_replicas.json").read_text())
     assert rep["world_size"] == 2
     assert rep["max_abs_diff"] == 0.0
+
+
+def test_latent_consistency_loss() -> None:
+    """Zero for equal latents, unchanged by scaling both, positive for different ones."""
+    import torch
+
+    from vil_app.mimo.train import latent_consistency
+
+    z = torch.randn(3, 8, 3)
+    assert float(latent_consistency(z, z)) == 0.0
+    w = z + 0.1 * torch.randn_like(z)
+    assert float(latent_consistency(z, w)) > 0.0
+    assert float(latent_consistency(5 * z, 5 * w)) == pytest.approx(float(latent_consistency(z, w)), rel=1e-5)
+
+
+@pytest.mark.slow
+def test_consistency_training_lowers_latent_disagreement(cache: Path, tmp_path: Path) -> None:
+    """With the consistency loss on, two subsamples of one cloud end closer in latent space than
+    without it (same seed, same steps)."""
+    from vil_app.mimo.train import resolve_config, train
+
+    res = {}
+    for w in (0.0, 20.0):
+        cfg = resolve_config("mug", "mimo4", None, tuple(TINY + ["optim.steps=30", f"optim.consistency={w}"]))
+        res[w] = train(cfg, tmp_path / f"run_{w}", progress=False)
+    assert res[20.0]["val_consistency"] < res[0.0]["val_consistency"]

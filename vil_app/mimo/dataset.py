@@ -185,13 +185,16 @@ def load_dataset(cfg: DataConfig) -> MimoData:
 
 
 def sample_batch(data: MimoData, rng: np.random.Generator, batch: int, n_points: int, n_queries: int,
-                 p_partial: float = 0.6, p_fused: float = 0.2, rotate: bool = True) -> dict[str, np.ndarray]:
+                 p_partial: float = 0.6, p_fused: float = 0.2, rotate: bool = True,
+                 second_sample: bool = False) -> dict[str, np.ndarray]:
     """A training batch in metres, world frame = a random rotation of the canonical frame.
 
-    Returns ``points`` (B, N, 3), ``queries`` (B, M, 3) and label arrays (B, M[, K])."""
+    Returns ``points`` (B, N, 3), ``queries`` (B, M, 3) and label arrays (B, M[, K]); with
+    ``second_sample`` also ``points2``: another subsample of the same cloud in the same pose."""
     I, V, P = data.partial.shape[:3]
     inst = rng.integers(0, I, size=batch)
     pts = np.zeros((batch, n_points, 3), np.float32)
+    pts2 = np.zeros((batch, n_points, 3), np.float32)
     qidx = np.stack([rng.choice(data.queries.shape[1], n_queries, replace=False) for _ in range(batch)])
     for b, i in enumerate(inst):
         u = rng.random()
@@ -204,13 +207,25 @@ def sample_batch(data: MimoData, rng: np.random.Generator, batch: int, n_points:
         else:
             src = data.full[i]
         pts[b] = src[rng.choice(len(src), n_points, replace=len(src) < n_points)]
+        if second_sample:
+            pts2[b] = src[_second_subset(len(src), n_points, rng)]
     q = np.take_along_axis(data.queries[inst], qidx[..., None], axis=1)
     if rotate:
         from scipy.spatial.transform import Rotation
 
         R = Rotation.random(batch, random_state=rng).as_matrix().astype(np.float32)
         pts = np.einsum("bij,bnj->bni", R, pts)
+        pts2 = np.einsum("bij,bnj->bni", R, pts2)
         q = np.einsum("bij,bnj->bni", R, q)
     take = lambda a: np.take_along_axis(a[inst], qidx if a.ndim == 2 else qidx[..., None], axis=1)
-    return {"points": pts, "queries": q, "occ": take(data.occ).astype(np.float32), "sdf": take(data.sdf),
-            "cdd": take(data.cdd), "sh": take(data.sh)}
+    out = {"points": pts, "queries": q, "occ": take(data.occ).astype(np.float32), "sdf": take(data.sdf),
+           "cdd": take(data.cdd), "sh": take(data.sh)}
+    if second_sample:
+        out["points2"] = pts2
+    return out
+
+
+def _second_subset(n_src: int, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of another subsample of the same cloud (for the latent-consistency loss); drawn
+    independently, so it overlaps the first only by chance."""
+    return rng.choice(n_src, n, replace=n_src < n)

@@ -45,6 +45,10 @@ class OptimConfig:
     val_batches: int = 4
     ckpt_every: int = 100
     grad_clip: float = 1.0
+    # weight of the latent-consistency loss: two subsamples of the same cloud must give the same
+    # latent (relative squared difference); 0 = off. Without it the latent's orientation about a
+    # near-symmetric object follows sampling noise, and pose transfer cannot find the true pose.
+    consistency: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -87,12 +91,28 @@ def prepare_inputs(points: np.ndarray, queries: np.ndarray, scale: float) -> tup
 class TrainStep(nn.Module):
     """Wraps the net so DDP sees one forward: points, queries, targets -> loss dict."""
 
-    def __init__(self, net: MimoNet) -> None:
+    def __init__(self, net: MimoNet, consistency: float = 0.0) -> None:
         super().__init__()
         self.net = net
+        self.consistency = consistency
 
-    def forward(self, pts: torch.Tensor, q: torch.Tensor, targets: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return self.net.losses(self.net.encode(pts), q, targets)
+    def forward(self, pts: torch.Tensor, q: torch.Tensor, targets: dict[str, torch.Tensor],
+                pts2: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        code = self.net.encode(pts)
+        out = self.net.losses(code, q, targets)
+        if pts2 is not None:
+            z1, z2 = code.z, self.net.encoder(pts2)
+            out["consistency"] = latent_consistency(z1, z2)
+            out["total"] = out["total"] + self.consistency * out["consistency"]
+        return out
+
+
+def latent_consistency(z1: torch.Tensor, z2: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of |z1 - z2|^2 / (|z1|^2 + |z2|^2): scale-free, so shrinking the latent
+    does not lower it."""
+    num = (z1 - z2).pow(2).sum(dim=(1, 2))
+    den = z1.pow(2).sum(dim=(1, 2)) + z2.pow(2).sum(dim=(1, 2)) + 1e-8
+    return (num / den).mean()
 
 
 def _resumable(saved: dict, now: dict) -> bool:
@@ -117,12 +137,14 @@ def validate(net: MimoNet, val: MimoData, cfg: TrainConfig) -> dict[str, float]:
     inter = union = 0.0
     for _ in range(cfg.optim.val_batches):
         b = sample_batch(val, rng, cfg.optim.batch, cfg.optim.n_points, cfg.optim.n_queries,
-                         cfg.optim.p_partial, cfg.optim.p_fused)
+                         cfg.optim.p_partial, cfg.optim.p_fused, second_sample=True)
         pts, q = prepare_inputs(b["points"], b["queries"], cfg.model.scale)
         tg = targets_from_batch(b, cfg.model)
         z = net.encode(pts)
         for k, v in net.losses(z, q, tg).items():
             sums[k] = sums.get(k, 0.0) + float(v)
+        z2 = net.encoder(prepare_inputs(b["points2"], b["queries"][:, :1], cfg.model.scale)[0])
+        sums["consistency"] = sums.get("consistency", 0.0) + float(latent_consistency(z.z, z2))
         occ = net(z, q, heads=("occ",))["occ"] > 0
         gt = tg["occ"] > 0.5
         inter += float((occ & gt).sum())
@@ -184,7 +206,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
         step, elapsed, history = ck["step"], ck["elapsed_s"], ck["history"]
-    step_mod: nn.Module = TrainStep(net)
+    step_mod: nn.Module = TrainStep(net, cfg.optim.consistency)
     if distributed:
         from torch.nn.parallel import DistributedDataParallel
 
@@ -207,13 +229,15 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     end = cfg.optim.steps if stop_after is None else min(cfg.optim.steps, step + stop_after)
     while step < end:
         rng = np.random.default_rng([cfg.seed, step, rank])
+        cons = cfg.optim.consistency > 0
         b = sample_batch(train_data, rng, cfg.optim.batch, cfg.optim.n_points, cfg.optim.n_queries,
-                         cfg.optim.p_partial, cfg.optim.p_fused)
+                         cfg.optim.p_partial, cfg.optim.p_fused, second_sample=cons)
         pts, q = prepare_inputs(b["points"], b["queries"], cfg.model.scale)
+        pts2 = prepare_inputs(b["points2"], b["queries"][:, :1], cfg.model.scale)[0].to(device) if cons else None
         tg = {k: v.to(device) for k, v in targets_from_batch(b, cfg.model).items()}
         for g in opt.param_groups:
             g["lr"] = _lr(cfg.optim, step)
-        losses = step_mod(pts.to(device), q.to(device), tg)
+        losses = step_mod(pts.to(device), q.to(device), tg, pts2)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.optim.grad_clip)
