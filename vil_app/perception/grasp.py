@@ -9,15 +9,6 @@ source stays at its final pose (placed and let go, or held at the pouring pose).
 Object frames: the observed source cloud has no canonical frame, so its frame is defined as the
 world axes moved to the centroid of the source's fused cloud at t_g (``T_world_source``); the
 target's likewise at t_T. The grasp pose is the palm (docs/hand_frame.md) in that source frame.
-
-The source's motion t_g -> t_T (:func:`register_motion`): the per-frame track drifts while the
-object is held (hand occlusion, a partial near-symmetric view each frame) and the hand's motion
-carries the hand fit's errors at both frames (10-25 deg at t_g in side grasps), so neither is
-used as it is. The source's clean pre-grasp view (pooled while it rests, moved to t_g) is
-registered onto the points seen near it in the frames where it rests from t_T on (hand and
-target pixels removed), by robust point-to-plane Levenberg-Marquardt with the hand's motion as a
-weak prior: the clouds fix what they show (position, the axis of a bottle), the prior what they
-cannot (the turn of a symmetric object about its axis).
 """
 
 from __future__ import annotations
@@ -46,26 +37,11 @@ class GraspConfig:
     rest_dist_m: float = 0.006
     """t_T: the source is at its final pose once within this distance (and ``rest_angle_deg``)."""
     rest_angle_deg: float = 4.0
-    reg_scale_m: float = 0.004
-    """Scale of the robust (Cauchy) point-to-plane loss of the final registration."""
-    reg_max_dist_m: float = 0.03
-    """Observed points farther than this from the moved cloud count as unexplained (saturated)."""
-    reg_iterations: int = 30
-    prior_rot_deg: float = 15.0
-    prior_pos_m: float = 0.03
-    prior_weight: float = 0.1
-    """The hand's motion is a prior of the registration: departing from it by ``prior_rot_deg``
-    (and the cloud's centre by ``prior_pos_m``) costs ``prior_weight``, a small share of one
-    point's misfit, so the clouds decide what they show and the hand what they cannot (the turn
-    of a near-symmetric object about its axis)."""
-    rest_frames: int = 5
-    """Frames from t_T on (the source at rest there) pooled into the t_T observation."""
-    crop_m: float = 0.04
-    """Observed points within this distance of a predicted source cloud enter the registration."""
-    hand_clearance_m: float = 0.02
-    """Observed points this close to the fitted hand's bones are left out of the t_T view."""
-    max_points: int = 1200
-    """Points per cloud in the registration (evenly subsampled)."""
+    icp_max_dist_m: float = 0.01
+    icp_iterations: int = 40
+    max_correction_m: float = 0.02
+    max_correction_deg: float = 10.0
+    """The registration may correct the hand's motion by at most this much."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,122 +115,39 @@ def grasp_timing(
     return int(t_g), int(min(max(t_T, t_move + 1), n - 1))
 
 
-def cloud_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
-    """Unit normals (unoriented) of a cloud from its k nearest neighbours' covariance."""
-    from scipy.spatial import cKDTree
-
-    k = min(k, len(points))
-    _, idx = cKDTree(points).query(points, k=k)
-    Q = points[idx] - points[idx].mean(1, keepdims=True)
-    _, v = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q))
-    return v[:, :, 0]
-
-
-def _even(points: np.ndarray, n: int) -> np.ndarray:
-    return points[np.linspace(0, len(points) - 1, n).astype(int)] if len(points) > n else points
-
-
-def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, prior: np.ndarray, starts: tuple[np.ndarray, ...],
-                    cfg: GraspConfig) -> tuple[np.ndarray, float]:
-    """World-frame motion taking the source cloud at t_g onto what is seen of it at t_T.
-
-    Minimises the mean robust point-to-plane distance of the observed t_T points to the moved
-    t_g cloud plus a penalty for departing from ``prior`` (the hand's motion), by
-    Levenberg-Marquardt from each of ``starts``; the lowest total cost wins. Returns the motion
-    and its cost. Too few points: the prior as it is (cost inf)."""
-    from scipy.spatial import cKDTree
-
-    from vil_app.geometry.se3 import rotvec_to_matrix
-
-    if len(src_pts_tg) < 10 or len(src_pts_tT) < 10:
-        return prior.copy(), float("inf")
-    model = _even(np.asarray(src_pts_tg, np.float64), cfg.max_points)
-    obs = _even(np.asarray(src_pts_tT, np.float64), cfg.max_points)
-    nrm = cloud_normals(model)
-    c = model.mean(0)
-    s2 = cfg.reg_scale_m ** 2
-    sig_r, sig_t, lam = np.radians(cfg.prior_rot_deg), cfg.prior_pos_m, cfg.prior_weight
-    c_prior = prior[:3, :3] @ c + prior[:3, 3]
-    R_prior = prior[:3, :3]
-
-    def evaluate(M: np.ndarray) -> tuple[float, tuple]:
-        R, t = M[:3, :3], M[:3, 3]
-        P, N = model @ R.T + t, nrm @ R.T
-        dist, j = cKDTree(P).query(obs, k=1)
-        inl = dist < cfg.reg_max_dist_m
-        r = np.where(inl, np.einsum("ij,ij->i", obs - P[j], N[j]), cfg.reg_max_dist_m)
-        e_rot = _rotvec(R @ R_prior.T)
-        e_pos = R @ c + t - c_prior
-        cost = float(np.mean(np.log1p(r * r / s2)) + lam * ((e_rot @ e_rot) / sig_r ** 2 + (e_pos @ e_pos) / sig_t ** 2))
-        return cost, (P[j], N[j], r, inl, e_rot, e_pos)
-
-    best: tuple[float, np.ndarray] | None = None
-    for start in starts:
-        M = start.copy()
-        f, parts = evaluate(M)
-        mu = 1e-3
-        for _ in range(cfg.reg_iterations):
-            Pj, Nj, r, inl, e_rot, e_pos = parts
-            cc = M[:3, :3] @ c + M[:3, 3]
-            J = np.concatenate([-np.cross(Pj - cc, Nj), -Nj], 1)
-            w = np.where(inl, 1.0 / (s2 + r * r), 0.0) / len(obs)
-            H = (J * w[:, None]).T @ J + np.diag([lam / sig_r ** 2] * 3 + [lam / sig_t ** 2] * 3)
-            g = (J * w[:, None]).T @ r
-            g[:3] += lam * e_rot / sig_r ** 2
-            g[3:] += lam * e_pos / sig_t ** 2
-            improved = False
-            while mu < 1e6:
-                x = -np.linalg.solve(H + mu * np.diag(np.diag(H)), g)
-                dR = rotvec_to_matrix(x[:3])
-                Mn = make_T(dR @ M[:3, :3], dR @ (M[:3, 3] - cc) + cc + x[3:])
-                fn, pn = evaluate(Mn)
-                if fn < f:
-                    M, f, parts, improved = Mn, fn, pn, True
-                    mu = max(mu / 3.0, 1e-7)
-                    break
-                mu *= 4.0
-            if not improved or np.linalg.norm(x[:3]) < 1e-5 and np.linalg.norm(x[3:]) < 1e-6:
-                break
-        if best is None or f < best[0]:
-            best = (f, M)
+def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, inits: tuple[np.ndarray, ...],
+                    cfg: GraspConfig) -> np.ndarray:
+    """World-frame motion taking the source cloud at t_g onto its cloud at t_T: ICP from each
+    start in ``inits`` (the first is preferred on ties), the best registration wins."""
+    best = None
+    for k, init in enumerate(inits):
+        T, fit, rmse = _register_one(src_pts_tg, src_pts_tT, init, cfg)
+        score = fit - 0.05 * k
+        if best is None or score > best[0]:
+            best = (score, T)
     assert best is not None
-    return best[1], best[0]
+    return best[1]
 
 
-def _rotvec(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
+def _register_one(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.ndarray,
+                  cfg: GraspConfig) -> tuple[np.ndarray, float, float]:
+    import open3d as o3d
 
-    return Rotation.from_matrix(R).as_rotvec()
-
-
-def rest_observation(points_per_frame: list[np.ndarray], predicted: list[np.ndarray], cfg: GraspConfig) -> np.ndarray:
-    """The pooled points (world) of the frames where the source rests at t_T that lie within
-    ``crop_m`` of any of the ``predicted`` source clouds."""
-    from scipy.spatial import cKDTree
-
-    pts = np.concatenate(points_per_frame) if points_per_frame else np.zeros((0, 3))
-    if len(pts) == 0:
-        return pts
-    keep = np.zeros(len(pts), bool)
-    for P in predicted:
-        keep |= cKDTree(_even(P, 2000)).query(pts, k=1)[0] < cfg.crop_m
-    return _voxel_points(pts[keep], 0.003)
-
-
-def _voxel_points(points: np.ndarray, size: float) -> np.ndarray:
-    """One point per occupied voxel (the first)."""
-    if len(points) == 0:
-        return points
-    key = np.floor(points / size).astype(np.int64)
-    _, first = np.unique(key, axis=0, return_index=True)
-    return points[np.sort(first)]
-
-
-def pre_grasp_cloud(T_world_obj: np.ndarray, seen: tuple[np.ndarray, ...], t_g: int) -> np.ndarray:
-    """The source's observed points from the frames up to t_g, moved to its pose at t_g (it
-    rests there, so this is the cleanest view of it, free of tracking drift while held)."""
-    parts = [apply_T(T_world_obj[t_g] @ invert_T(T_world_obj[t]), seen[t]) for t in range(t_g + 1) if len(seen[t])]
-    return _voxel_points(np.concatenate(parts), 0.003) if parts else np.zeros((0, 3))
+    reg = o3d.pipelines.registration
+    if len(src_pts_tg) < 10 or len(src_pts_tT) < 10:
+        return init, 0.0, 1.0
+    s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tg))
+    d = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tT))
+    crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
+    r = reg.registration_icp(s, d, cfg.icp_max_dist_m, init, reg.TransformationEstimationPointToPoint(), crit)
+    r = reg.registration_icp(s, d, cfg.icp_max_dist_m * 0.5, r.transformation, reg.TransformationEstimationPointToPoint(), crit)
+    T = np.asarray(r.transformation).copy()
+    dT = invert_T(init) @ T
+    if r.fitness < 0.3 or np.linalg.norm(dT[:3, 3]) > cfg.max_correction_m or rotation_angle_deg(np.eye(3), dT[:3, :3]) > cfg.max_correction_deg:
+        # keep the start, scored by how well it explains the t_T cloud as it is
+        e = o3d.pipelines.registration.evaluate_registration(s, d, cfg.icp_max_dist_m * 0.5, init)
+        return init, float(e.fitness), float(e.inlier_rmse)
+    return T, float(r.fitness), float(r.inlier_rmse)
 
 
 def object_frame(points_world: np.ndarray) -> np.ndarray:
@@ -262,16 +155,16 @@ def object_frame(points_world: np.ndarray) -> np.ndarray:
     return make_T(None, np.asarray(points_world).mean(0))
 
 
-def grasp_poses(t_g: int, palm: np.ndarray, src_cloud_tg: np.ndarray, src_reg_tg: np.ndarray, src_obs_tT: np.ndarray,
-                tgt_cloud_tT: np.ndarray, prior: np.ndarray, starts: tuple[np.ndarray, ...],
+def grasp_poses(t_g: int, t_T: int, palm: np.ndarray, src_cloud_tg: np.ndarray, src_cloud_tT_model: np.ndarray,
+                src_seen_tT: np.ndarray, tgt_cloud_tT: np.ndarray, motion_track: tuple[np.ndarray, ...],
                 cfg: GraspConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Source frame at t_g, target frame at t_T, palm in the source frame, the registered source
-    motion t_g -> t_T (``src_reg_tg`` onto ``src_obs_tT``, the hand's motion ``prior`` as the
-    prior) and the source pose in the target frame at t_T."""
+    motion t_g -> t_T and the source pose in the target frame at t_T."""
     T_ws = object_frame(src_cloud_tg)
     T_wt = object_frame(tgt_cloud_tT)
     T_sp = invert_T(T_ws) @ palm[t_g]
-    motion, _ = register_motion(src_reg_tg, src_obs_tT, prior, starts, cfg)
+    # refine the tracked motion by registering the t_g cloud onto what is seen at t_T
+    motion = register_motion(src_cloud_tg, src_seen_tT if len(src_seen_tT) >= 30 else src_cloud_tT_model, motion_track, cfg)
     T_ts = invert_T(T_wt) @ motion @ T_ws
     return T_ws, T_wt, T_sp, motion, T_ts
 

@@ -52,20 +52,13 @@ class HandConfig:
     model_mask_m: float = 0.006
     """Pixels this close to the fitted hand surface are hand pixels too (not object)."""
     reinit_after_missing: int = 3
-    """Frames without a usable fit after which the next fit starts fresh."""
     reinit_every: int = 4
-    """While tracking a poor fit, a fresh initialisation is tried at most every this many frames."""
     recheck_every: int = 15
     """Every this many frames a fresh initialisation competes with the tracked hand; it replaces
     it when its loss is below ``recheck_ratio`` times the tracked one."""
     recheck_ratio: float = 0.7
-    recheck_max_turn_deg: float = 45.0
-    """A fresh initialisation turned farther than this from the tracked hand replaces it only when
-    the tracked fit is poor (confidence below ``recheck_keep_confidence``): in a grasp one frame's
-    evidence is ambiguous (the hand wraps an object that hides half of it) and a wrist flipped
-    about the finger axis can explain it better than the right one, while the tracked hand carries
-    the evidence of all earlier frames."""
-    recheck_keep_confidence: float = 0.7
+    """While tracking, a fresh initialisation is tried at most every this many frames."""
+    """Frames without a usable fit after which the next fit starts fresh."""
     fit: FitConfig = field(default_factory=FitConfig)
 
 
@@ -169,15 +162,6 @@ class FitHandEstimator:
         fits = self.fitter.fit_rgbd(fits, ob, fc.init_iterations, temporal=False)
         return min(fits, key=lambda s: s.loss)
 
-    def _accept_fresh(self, tracked: HandState, fresh: HandState) -> bool:
-        """Whether a fresh initialisation replaces the tracked hand (both scored on the same frame)."""
-        from vil_app.geometry.se3 import rotation_angle_deg
-
-        if fresh.loss >= tracked.loss * self.cfg.recheck_ratio:
-            return False
-        turn = rotation_angle_deg(tracked.T_world_wrist[:3, :3], fresh.T_world_wrist[:3, :3])
-        return turn <= self.cfg.recheck_max_turn_deg or _score(tracked) < self.cfg.recheck_keep_confidence
-
     def step(self, obs: FrameObservation) -> HandFrame:
         from scipy import ndimage
 
@@ -207,7 +191,7 @@ class FitHandEstimator:
                 fresh = self._fresh(obs, pts, mask, dist, ob)
                 self.since_fresh = 0
                 a, b = self.fitter.fit_rgbd([state, fresh], ob, 0, temporal=False)
-                if self._accept_fresh(a, b):
+                if b.loss < a.loss * self.cfg.recheck_ratio:
                     state = fresh
         else:
             state = self._fresh(obs, pts, mask, dist, ob)

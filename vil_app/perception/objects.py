@@ -171,19 +171,6 @@ class _Obj:
     footprint: np.ndarray | None = None
 
 
-def free_pixels(obs: FrameObservation, hand: HandFrame, margin_px: int) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) masks: workspace pixels that are not hand (its mask grown by ``margin_px``), and
-    pixels with depth."""
-    from scipy import ndimage
-
-    pw = obs.points_world
-    valid = np.isfinite(pw[..., 0])
-    ws = np.zeros(valid.shape, bool)
-    ws[valid] = obs.table.in_workspace(pw[valid])
-    hm = ndimage.binary_dilation(hand.mask, iterations=margin_px) if margin_px > 0 else hand.mask
-    return ws & ~hm, valid
-
-
 class _TrackerBase:
     """ICP tracking shared by both backends."""
 
@@ -197,7 +184,15 @@ class _TrackerBase:
 
     @staticmethod
     def _free_points(obs: FrameObservation, hand: HandFrame, margin_px: int) -> tuple[np.ndarray, np.ndarray]:
-        return free_pixels(obs, hand, margin_px)
+        from scipy import ndimage
+
+        pw = obs.points_world
+        valid = np.isfinite(pw[..., 0])
+        ws = np.zeros(valid.shape, bool)
+        ws[valid] = obs.table.in_workspace(pw[valid])
+        hm = ndimage.binary_dilation(hand.mask, iterations=margin_px) if margin_px > 0 else hand.mask
+        free = ws & ~hm
+        return free, valid
 
     def _track(self, obs: FrameObservation, hand: HandFrame, free: np.ndarray, valid: np.ndarray) -> None:
         cfg = self.cfg

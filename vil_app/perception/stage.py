@@ -32,11 +32,9 @@ from vil_app.perception.grasp import (
     grasp_poses,
     grasp_timing,
     hand_source_distance,
-    pre_grasp_cloud,
-    rest_observation,
 )
 from vil_app.perception.hand import HAND_ESTIMATORS, FrameObservation, HandFrame, calibrate_skin
-from vil_app.perception.objects import OBJECT_SEGMENTERS, ObjectTrack, assign_roles, free_pixels
+from vil_app.perception.objects import OBJECT_SEGMENTERS, ObjectTrack, assign_roles
 from vil_app.perception.scene import estimate_table, pointmap_world
 
 
@@ -158,18 +156,12 @@ def perceive(demo: Demo, cfg: PerceptionConfig | None = None, rec: Any = None) -
 
     src_tg, src_tT = cloud(src, t_g), cloud(src, t_T)
     tgt_tg, tgt_tT = cloud(tgt, t_g), cloud(tgt, t_T)
-    # the source's motion t_g -> t_T: its clean pre-grasp cloud registered onto what is seen of
-    # it where it rests from t_T on, the hand's motion as the prior (it alone fixes what the
-    # clouds cannot show), started from the hand's and from the tracked motion
-    prior = palm[t_T] @ invert_T(palm[t_g])
-    tracked = src.T_world_obj[t_T] @ invert_T(src.T_world_obj[t_g])
-    reg_tg = pre_grasp_cloud(src.T_world_obj, src.seen_points, t_g)
-    obs_tT = rest_observation(
-        [_free_points_world(demo, int(t), hands[int(t)], tgt.masks[int(t)], table, cfg)
-         for t in np.unique(np.linspace(t_T, n - 1, cfg.grasp.rest_frames).astype(int))],
-        [apply_T(M, reg_tg) for M in (prior, tracked)], cfg.grasp)
-    T_ws, T_wt, T_sp, motion, T_ts = grasp_poses(t_g, palm, src_tg, reg_tg, obs_tT, tgt_tT, prior, (prior, tracked),
-                                                 cfg.grasp)
+    # the object is rigid in the hand from t_g to t_T: the hand's motion is the registration's
+    # start (a second start from the tracked object motion was tried: its ICP fitness picks wrong
+    # rotations of near-symmetric partial clouds, so it is not used)
+    motion_track = (palm[t_T] @ invert_T(palm[t_g]),)
+    T_ws, T_wt, T_sp, motion, T_ts = grasp_poses(t_g, t_T, palm, src_tg, src_tT, src.seen_points[t_T], tgt_tT,
+                                                 motion_track, cfg.grasp)
     # the source frame through the video (its tracked motion applied to the frame at t_g)
     T_world_source = np.einsum("nij,jk->nik", src.T_world_obj, invert_T(src.T_world_obj[t_g]) @ T_ws)
     T_world_target = np.einsum("nij,jk->nik", tgt.T_world_obj, invert_T(tgt.T_world_obj[t_T]) @ T_wt)
@@ -195,27 +187,6 @@ def perceive(demo: Demo, cfg: PerceptionConfig | None = None, rec: Any = None) -
 
         log_demonstration(rec, demo, dem, tracks=(src, tgt))
     return dem
-
-
-def _free_points_world(demo: Demo, t: int, hand: HandFrame, exclude: np.ndarray, table: Any,
-                       cfg: PerceptionConfig) -> np.ndarray:
-    """Frame ``t``'s workspace points (world) that are neither hand (its mask, or within
-    ``grasp.hand_clearance_m`` of the fitted hand's bones) nor in ``exclude``."""
-    from scipy.spatial import cKDTree
-
-    from vil_app.perception.hand_fit import BONES
-
-    pw = pointmap_world(demo.depth(t), demo.intrinsics, demo.T_world_cam)
-    obs = FrameObservation(t, demo.rgb(t), demo.depth(t), pw, demo.intrinsics, demo.T_world_cam, table)
-    free, _ = free_pixels(obs, hand, cfg.objects.hand_margin_px)
-    pts = pw[free & ~exclude]
-    if hand.state is not None and len(pts) and cfg.grasp.hand_clearance_m > 0:
-        kp = hand.state.keypoints
-        a, b = kp[[i for i, _ in BONES]], kp[[j for _, j in BONES]]
-        s = np.linspace(0.0, 1.0, 5)[:, None, None]
-        bones = (a[None] * (1 - s) + b[None] * s).reshape(-1, 3)
-        pts = pts[cKDTree(np.concatenate([kp, bones])).query(pts, k=1)[0] > cfg.grasp.hand_clearance_m]
-    return pts
 
 
 def source_centroids(dem: Demonstration) -> np.ndarray:
