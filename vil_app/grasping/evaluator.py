@@ -323,10 +323,12 @@ def build_features(data, fields: dict, keypoints: np.ndarray, n_points: int, see
     with each category's MIMO field; per-instance results cached as npz in ``cache``."""
     out = None
     keys = sorted(set(zip(data.categories.tolist(), data.indices.tolist())))
+    # the cache key names the weights, so features of other (e.g. earlier) weights are never reused
+    tags = {c: f"{f.variant}_{field_fingerprint(f)[:12]}" for c, f in fields.items()}
     for cat, idx in keys:
         m = np.nonzero((data.categories == cat) & (data.indices == idx))[0]
         f = None
-        path = cache / f"{cat}_{idx:04d}_{fields[cat].variant}.npz" if cache is not None else None
+        path = cache / f"{cat}_{idx:04d}_{tags[cat]}.npz" if cache is not None else None
         if path is not None and path.exists():
             with np.load(path) as z:
                 if z["feats"].shape[0] == len(m):
