@@ -2,7 +2,9 @@
 splits, each instance seen in one noisy partial view in an arbitrary SO(3) pose.
 
 Metrics: reconstruction volumetric IoU and Chamfer-L1 (mm); keypoint correspondence by nearest
-descriptor (mm; for rotationally symmetric categories measured in (radius, height), yaw ignored);
+descriptor (mm; for rotationally symmetric categories measured in (radius, height), yaw ignored),
+searched among the reconstruction's surface points plus 4000 points of its padded box
+(``corr_mm``) and among the surface points only (``corr_surface_mm``);
 descriptor equivariance; pose transfer of a semantic grasp (success within 1.5 cm and 15 deg,
 yaw-symmetric for bottles) and its time; query points per second.
 """
@@ -169,6 +171,10 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
                         j = int(np.argmin(np.abs(dc - ref_desc[v][k][None]).sum(axis=1)))
                         e = keypoint_error_m(cand[j], np.asarray(inst.keypoints[name]), T_wo, sym)
                         a.setdefault("corr_mm", []).append(e * 1000.0)
+                        # keypoints lie on the surface: the same search among the surface points only
+                        j = int(np.argmin(np.abs(dc[: len(P_r)] - ref_desc[v][k][None]).sum(axis=1)))
+                        e = keypoint_error_m(cand[j], np.asarray(inst.keypoints[name]), T_wo, sym)
+                        a.setdefault("corr_surface_mm", []).append(e * 1000.0)
                     # diagnostic upper bound: the same with the instance's complete true surface
                     full = apply_T(T_wo, trimesh.sample.sample_surface(inst.mesh, 1500, seed=seed + i)[0])
                     lat_f = f.encode(full)
@@ -205,14 +211,14 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
 
     table = Table(title="MIMO benchmark (one noisy partial view, arbitrary SO(3) pose)")
     for col in ("category", "variant", "IoU test", "IoU ood", "CD-L1 test mm", "CD-L1 ood mm", "corr mm",
-                "transfer succ", "transfer s", "equiv", "occ q/s"):
+                "corr surf mm", "transfer succ", "transfer s", "equiv", "occ q/s"):
         table.add_column(col)
     fmt = lambda d, k, s="{:.3f}": s.format(d[k]) if k in d and d[k] is not None else "-"
     for c, per in results["per_category"].items():
         for v, d in per.items():
             table.add_row(c, v, fmt(d, "iou_test"), fmt(d, "iou_ood"), fmt(d, "chamfer_mm_test", "{:.1f}"),
                           fmt(d, "chamfer_mm_ood", "{:.1f}"), fmt(d, "corr_mm", "{:.1f}"),
-                          fmt(d, "transfer_success", "{:.2f}"), fmt(d, "transfer_total_s", "{:.2f}"),
+                          fmt(d, "corr_surface_mm", "{:.1f}"), fmt(d, "transfer_success", "{:.2f}"), fmt(d, "transfer_total_s", "{:.2f}"),
                           fmt(d, "equivariance_rel", "{:.1e}"), fmt(d, "occupancy_qps", "{:.0f}"))
     Console().print(table)
     from vil_app.io import atomic_write_text
@@ -223,15 +229,16 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
 
 def markdown_table(results: dict[str, Any]) -> str:
     rows = ["| category | variant | IoU test | IoU ood | Chamfer-L1 test (mm) | Chamfer-L1 ood (mm) | "
-            "keypoint corr. (mm) | transfer success | transfer pos / ang err | time per transfer (s, incl. recon) | "
+            "keypoint corr. (mm) | corr. on the surface (mm) | transfer success | transfer pos / ang err | time per transfer (s, incl. recon) | "
             "equivariance (rel.) | occupancy q/s | descriptor q/s | corr. full cloud (mm) | transfer success full cloud |",
-            "|" + "---|" * 15]
+            "|" + "---|" * 16]
     for c, per in results["per_category"].items():
         for v, d in per.items():
             g = lambda k, s="{:.3f}": s.format(d[k]) if d.get(k) is not None else "-"
             err = (f"{d['transfer_pos_mm']:.0f} mm / {d['transfer_ang_deg']:.0f} deg" if "transfer_pos_mm" in d else "-")
             rows.append(f"| {c} | {v} | {g('iou_test')} | {g('iou_ood')} | {g('chamfer_mm_test', '{:.1f}')} | "
-                        f"{g('chamfer_mm_ood', '{:.1f}')} | {g('corr_mm', '{:.1f}')} | {g('transfer_success', '{:.2f}')} | "
+                        f"{g('chamfer_mm_ood', '{:.1f}')} | {g('corr_mm', '{:.1f}')} | {g('corr_surface_mm', '{:.1f}')} | "
+                        f"{g('transfer_success', '{:.2f}')} | "
                         f"{err} | {g('transfer_total_s', '{:.2f}')} | {g('equivariance_rel', '{:.1e}')} | "
                         f"{g('occupancy_qps', '{:.0f}')} | {g('descriptor_qps', '{:.0f}')} | "
                         f"{g('corr_full_mm', '{:.1f}')} | {g('transfer_full_success', '{:.2f}')} |")

@@ -1,0 +1,21 @@
+# MIMO training recipe with descriptors kept free of local features and the latent-consistency loss (bowl).
+# Measured with `vil-app bench mimo` in docs/benchmarks_mimo.md (section "New training recipe"); not shipped yet.
+seed: 0
+threads: 1
+workers: 2
+data:
+  n_instances: 240
+  n_val: 16
+  n_views: 4
+model:
+  local_to: heads  # descriptors free of the sampling-dependent local features
+  fourier: 0  # no sin/cos of latent projections: they amplify latent noise
+optim:
+  steps: 2000
+  batch: 8
+  n_points: 512
+  n_queries: 512
+  lr: 0.001
+  val_every: 500
+  ckpt_every: 250
+  consistency: 10.0  # latent consistency between two subsamples of one cloud (see OptimConfig)
