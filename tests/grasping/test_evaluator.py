@@ -180,3 +180,20 @@ def test_generate_and_train_end_to_end(tmp_path: Path, monkeypatch: pytest.Monke
     bottle = MimoField(MimoNet(ModelConfig()), "bottle", "mimo4")
     with pytest.raises(VilError, match="category 'bottle'"):
         res.evaluator.predict(bottle, lat, data.poses[:2])
+
+
+def test_feature_cache_is_keyed_by_the_weights(tmp_path: Path) -> None:
+    """Features cached for one MIMO network are not reused for another one."""
+    from vil_app.grasping.evaluator import build_features
+    from vil_app.grasping.evaluator_data import LabelledGrasps
+
+    data = LabelledGrasps(np.array(["mug", "mug"]), np.array([0, 0]), np.stack([np.eye(4)] * 2),
+                          np.array([True, False]), np.array(["success", "no_contact"]))
+    kp = np.random.default_rng(0).normal(scale=0.02, size=(5, 3))
+    feats = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        fields = {"mug": MimoField(MimoNet(ModelConfig(local_to="heads", fourier=seed)), "mug", "mimo4")}
+        feats.append(build_features(data, fields, kp, 200, 0, cache=tmp_path))
+    assert feats[0].shape[-1] != feats[1].shape[-1]
+    assert len(list(tmp_path.glob("mug_0000_mimo4_*.npz"))) == 2
