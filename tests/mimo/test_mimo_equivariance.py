@@ -58,3 +58,10 @@ def test_heads_mode_keeps_local_features_out_of_the_descriptor(variant: str) -> 
     assert d0.shape[-1] == net.descriptor_dim
     torch.testing.assert_close(d0, d1)
     assert (o0 - o1).abs().max() > 1e-4
+
+
+def test_unknown_local_to_is_a_user_error() -> None:
+    from vil_app.errors import VilError
+
+    with pytest.raises(VilError, match="local_to"):
+        MimoNet(ModelConfig(local_to="decoder"))

@@ -207,8 +207,8 @@ def sample_batch(data: MimoData, rng: np.random.Generator, batch: int, n_points:
         else:
             src = data.full[i]
         pts[b] = src[rng.choice(len(src), n_points, replace=len(src) < n_points)]
-        if second_sample:
-            pts2[b] = src[_second_subset(len(src), n_points, rng)]
+        if second_sample:  # another subsample of the same cloud (latent-consistency loss)
+            pts2[b] = src[rng.choice(len(src), n_points, replace=len(src) < n_points)]
     q = np.take_along_axis(data.queries[inst], qidx[..., None], axis=1)
     if rotate:
         from scipy.spatial.transform import Rotation
@@ -224,8 +224,3 @@ def sample_batch(data: MimoData, rng: np.random.Generator, batch: int, n_points:
         out["points2"] = pts2
     return out
 
-
-def _second_subset(n_src: int, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Indices of another subsample of the same cloud (for the latent-consistency loss); drawn
-    independently, so it overlaps the first only by chance."""
-    return rng.choice(n_src, n, replace=n_src < n)

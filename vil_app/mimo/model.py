@@ -18,6 +18,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from vil_app.errors import VilError
 from vil_app.registry import Registry
 
 EPS = 1e-6
@@ -173,6 +174,11 @@ class ResFC(nn.Module):
         return x + self.fc1(F.relu(self.fc0(F.relu(x))))
 
 
+def _unit_rms(z: torch.Tensor) -> torch.Tensor:
+    """The latent (B, C, 3) divided by its RMS channel norm (a rotation-invariant scalar)."""
+    return z / (z.pow(2).sum(-1).mean(-1).sqrt()[:, None, None] + EPS)
+
+
 class Code(NamedTuple):
     """What the decoder conditions on: the latent ``z`` (B, C, 3) and the (centred, scaled) input
     cloud ``pts`` (B, N, 3) for the local features."""
@@ -212,7 +218,7 @@ class MimoNet(nn.Module):
     def local_heads(self) -> tuple[str, ...]:
         """Heads that receive the local features directly (``local_to == "heads"``)."""
         if self.cfg.local_to not in ("trunk", "heads"):
-            raise ValueError(f"local_to must be 'trunk' or 'heads', got {self.cfg.local_to!r}")
+            raise VilError(f"model.local_to must be 'trunk' or 'heads', got {self.cfg.local_to!r}")
         if self.cfg.local_to != "heads" or not self.cfg.local_k:
             return ()
         return tuple(h.name for h in self.spec.heads if h.name in ("occ", "sdf"))
@@ -252,7 +258,7 @@ class MimoNet(nn.Module):
         normalised latent directions, |d|, and the sorted k distances. All rotation invariant."""
         zd = self.z_dir(z)
         zz = (z * zd).sum(-1)  # (B, C)
-        zn = z / (z.pow(2).sum(-1).mean(-1).sqrt()[:, None, None] + EPS)
+        zn = _unit_rms(z)
         qz = torch.einsum("bmi,bci->bmc", q, zn)
         qn = (q * q).sum(-1, keepdim=True).sqrt()
         feats = [qn * qn, qz, zz.unsqueeze(1).expand(-1, q.shape[1], -1)]
@@ -269,7 +275,7 @@ class MimoNet(nn.Module):
         the normalised latent directions, |d|, and the sorted k distances (rotation invariant)."""
         if pts is None:
             raise ValueError("local features need the input cloud")
-        zn = z / (z.pow(2).sum(-1).mean(-1).sqrt()[:, None, None] + EPS)
+        zn = _unit_rms(z)
         k = min(self.cfg.local_k, pts.shape[1])
         with torch.no_grad():
             idx = torch.cdist(q.detach().double(), pts.double(), compute_mode="donot_use_mm_for_euclid_dist") \

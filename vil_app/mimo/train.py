@@ -88,6 +88,11 @@ def prepare_inputs(points: np.ndarray, queries: np.ndarray, scale: float) -> tup
             torch.from_numpy(((queries - c) * scale).astype(np.float32)))
 
 
+def prepare_points(points: np.ndarray, scale: float) -> torch.Tensor:
+    """The cloud part of :func:`prepare_inputs` alone (for a second subsample of a batch)."""
+    return torch.from_numpy(((points - points.mean(axis=1, keepdims=True)) * scale).astype(np.float32))
+
+
 class TrainStep(nn.Module):
     """Wraps the net so DDP sees one forward: points, queries, targets -> loss dict."""
 
@@ -143,7 +148,7 @@ def validate(net: MimoNet, val: MimoData, cfg: TrainConfig) -> dict[str, float]:
         z = net.encode(pts)
         for k, v in net.losses(z, q, tg).items():
             sums[k] = sums.get(k, 0.0) + float(v)
-        z2 = net.encoder(prepare_inputs(b["points2"], b["queries"][:, :1], cfg.model.scale)[0])
+        z2 = net.encoder(prepare_points(b["points2"], cfg.model.scale))
         sums["consistency"] = sums.get("consistency", 0.0) + float(latent_consistency(z.z, z2))
         occ = net(z, q, heads=("occ",))["occ"] > 0
         gt = tg["occ"] > 0.5
@@ -171,6 +176,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
     """Train one model; checkpoints to ``out_dir/ckpt.pt`` and returns the latest metrics.
     ``stop_after``: leave after this many steps of this call (checkpointed; ``resume`` goes on)."""
     torch.set_num_threads(cfg.threads)
+    MimoNet(cfg.model)  # a bad model setting fails here, before any file is written or data built
     rank, world, distributed = _dist_info()
     if distributed:
         import torch.distributed as dist
@@ -233,7 +239,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         b = sample_batch(train_data, rng, cfg.optim.batch, cfg.optim.n_points, cfg.optim.n_queries,
                          cfg.optim.p_partial, cfg.optim.p_fused, second_sample=cons)
         pts, q = prepare_inputs(b["points"], b["queries"], cfg.model.scale)
-        pts2 = prepare_inputs(b["points2"], b["queries"][:, :1], cfg.model.scale)[0].to(device) if cons else None
+        pts2 = prepare_points(b["points2"], cfg.model.scale).to(device) if cons else None
         tg = {k: v.to(device) for k, v in targets_from_batch(b, cfg.model).items()}
         for g in opt.param_groups:
             g["lr"] = _lr(cfg.optim, step)

@@ -115,27 +115,17 @@ def grasp_timing(
     return int(t_g), int(min(max(t_T, t_move + 1), n - 1))
 
 
-def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, inits: tuple[np.ndarray, ...],
-                    cfg: GraspConfig) -> np.ndarray:
-    """World-frame motion taking the source cloud at t_g onto its cloud at t_T: ICP from each
-    start in ``inits`` (the first is preferred on ties), the best registration wins."""
-    best = None
-    for k, init in enumerate(inits):
-        T, fit, rmse = _register_one(src_pts_tg, src_pts_tT, init, cfg)
-        score = fit - 0.05 * k
-        if best is None or score > best[0]:
-            best = (score, T)
-    assert best is not None
-    return best[1]
+def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.ndarray, cfg: GraspConfig) -> np.ndarray:
+    """World-frame motion taking the source cloud at t_g onto its cloud at t_T: ICP from ``init``
+    (the hand's motion), kept only if it fits and stays within the allowed correction.
 
-
-def _register_one(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.ndarray,
-                  cfg: GraspConfig) -> tuple[np.ndarray, float, float]:
+    (A second start from the tracked object motion was tried: its ICP fitness picks wrong
+    rotations of near-symmetric partial clouds, so the hand's motion is the only start.)"""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
     if len(src_pts_tg) < 10 or len(src_pts_tT) < 10:
-        return init, 0.0, 1.0
+        return init
     s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tg))
     d = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tT))
     crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
@@ -144,10 +134,8 @@ def _register_one(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.ndarr
     T = np.asarray(r.transformation).copy()
     dT = invert_T(init) @ T
     if r.fitness < 0.3 or np.linalg.norm(dT[:3, 3]) > cfg.max_correction_m or rotation_angle_deg(np.eye(3), dT[:3, :3]) > cfg.max_correction_deg:
-        # keep the start, scored by how well it explains the t_T cloud as it is
-        e = o3d.pipelines.registration.evaluate_registration(s, d, cfg.icp_max_dist_m * 0.5, init)
-        return init, float(e.fitness), float(e.inlier_rmse)
-    return T, float(r.fitness), float(r.inlier_rmse)
+        return init
+    return T
 
 
 def object_frame(points_world: np.ndarray) -> np.ndarray:
@@ -156,7 +144,7 @@ def object_frame(points_world: np.ndarray) -> np.ndarray:
 
 
 def grasp_poses(t_g: int, t_T: int, palm: np.ndarray, src_cloud_tg: np.ndarray, src_cloud_tT_model: np.ndarray,
-                src_seen_tT: np.ndarray, tgt_cloud_tT: np.ndarray, motion_track: tuple[np.ndarray, ...],
+                src_seen_tT: np.ndarray, tgt_cloud_tT: np.ndarray, motion_track: np.ndarray,
                 cfg: GraspConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Source frame at t_g, target frame at t_T, palm in the source frame, the registered source
     motion t_g -> t_T and the source pose in the target frame at t_T."""

@@ -156,10 +156,8 @@ def perceive(demo: Demo, cfg: PerceptionConfig | None = None, rec: Any = None) -
 
     src_tg, src_tT = cloud(src, t_g), cloud(src, t_T)
     tgt_tg, tgt_tT = cloud(tgt, t_g), cloud(tgt, t_T)
-    # the object is rigid in the hand from t_g to t_T: the hand's motion is the registration's
-    # start (a second start from the tracked object motion was tried: its ICP fitness picks wrong
-    # rotations of near-symmetric partial clouds, so it is not used)
-    motion_track = (palm[t_T] @ invert_T(palm[t_g]),)
+    # the object is rigid in the hand from t_g to t_T: the hand's motion is the registration's start
+    motion_track = palm[t_T] @ invert_T(palm[t_g])
     T_ws, T_wt, T_sp, motion, T_ts = grasp_poses(t_g, t_T, palm, src_tg, src_tT, src.seen_points[t_T], tgt_tT,
                                                  motion_track, cfg.grasp)
     # the source frame through the video (its tracked motion applied to the frame at t_g)
