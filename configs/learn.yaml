@@ -11,6 +11,7 @@ placement:
   iters: 100
 candidates:
   n_candidates: 200
+  max_approach_z: 0.25  # not from below: the robot meets the object on a table
 discriminate:
   top_k: 32
   n_perturb: 12

@@ -107,3 +107,23 @@ def test_grasp_centres_depth() -> None:
     np.testing.assert_allclose(top, hand.grasp_centre(w))
     np.testing.assert_allclose(deep[:, 2], 0.008)
     np.testing.assert_allclose(deep[:, :2], top[:, :2])
+
+
+def test_standing_mug_candidates_keep_the_hand_above_the_table() -> None:
+    """With the support plane (the mug stands on z = 0) no candidate comes from below or reaches
+    under the base; without it many do. Handle and rim stay covered."""
+    from vil_app.grasping.collision import hand_spheres, plane_clearance
+
+    hand = load_hand(thumb_preshape=0.35)
+    mug = get_category("mug").canonical()
+    c, r, _ = hand_spheres(hand)
+    up = np.array([0.0, 0.0, 1.0])
+    free = sample_antipodal_grasps(mug.mesh, hand, QUICK, seed=0)
+    standing = sample_antipodal_grasps(mug.mesh, hand, AntipodalConfig(**{**QUICK.__dict__, "max_approach_z": 0.25,
+                                                                          "support_clearance": 0.01}), seed=0)
+    h_free = plane_clearance(free.poses, c, r, up, 0.0, QUICK.pregrasp_distance)
+    h = plane_clearance(standing.poses, c, r, up, 0.0, QUICK.pregrasp_distance)
+    assert (h_free <= 0.01).mean() > 0.3
+    assert np.all(h > 0.01) and np.all(standing.poses[:, 2, 2] <= 0.25)
+    parts = _parts(mug, standing)
+    assert parts["handle"] > 0 and parts["rim"] > 0, parts

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import make_T, matrix_to_quat_wxyz, rotation_angle_deg, rotvec_to_matrix
@@ -155,3 +156,24 @@ def test_bad_input() -> None:
         fit(np.zeros((5, 3, 3)))
     with pytest.raises(VilError):
         RGMM.load(Path("/nonexistent/gmm.npz"))
+
+
+def test_diagonal_covariance_keeps_few_tight_clusters_apart() -> None:
+    """Three clusters of four grasps (a few mm / deg apart inside, far apart between): a full
+    covariance cannot be afforded per cluster (k = 1 only), the diagonal one finds all three and
+    its samples stay near them."""
+    rng = np.random.default_rng(0)
+    centres = [make_T(Rotation.from_euler("xyz", a, degrees=True).as_matrix(), t) for a, t in
+               (([0, 0, 0], [0.07, 0.0, 0.01]), ([180, 0, 90], [0.0, 0.06, 0.03]), ([180, 0, -45], [-0.04, -0.04, 0.03]))]
+    poses = np.stack([c @ make_T(Rotation.from_rotvec(rng.normal(0, 0.03, 3)).as_matrix(), rng.normal(0, 0.002, 3))
+                      for c in centres for _ in range(4)])
+    floor = (0.002**2, np.radians(1.0) ** 2)  # learn's GmmConfig floor: 2 mm, 2 deg
+    full = fit(poses, (1, 4), seed=0, min_points_per_component=3, covariance="full", min_variance=floor)
+    diag = fit(poses, (1, 4), seed=0, min_points_per_component=3, covariance="diag", min_variance=floor)
+    assert full.n_components < 3
+    assert diag.n_components == 3
+    samples = diag.sample(60, np.random.default_rng(1))
+    d = np.min([np.linalg.norm(samples[:, :3, 3] - c[:3, 3], axis=1) for c in centres], axis=0)
+    assert np.all(d < 0.02)
+    with pytest.raises(VilError):
+        fit(poses, (1, 2), covariance="spherical")

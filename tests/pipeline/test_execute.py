@@ -43,6 +43,8 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     assert t.reason  # every outcome, success or not, has a reason
     assert t.reason == "success" or not t.rearrange_success
     assert {"scene", "perception"} <= set(t.timings)
+    if t.reason != "segmentation_failed":  # candidates were checked against the reconstruction and table
+        assert 0 <= t.metrics["feasible_grasps"] <= 4
     data = json.loads((tmp_path / "run" / "report.json").read_text())
     assert data["trials"][0]["reason"] == t.reason
     ents = read_entity_paths(tmp_path / "run" / "execute.rrd")

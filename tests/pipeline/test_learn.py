@@ -93,7 +93,7 @@ def test_every_stage_runs_and_skill_round_trips(first: LearnResult) -> None:
     assert s.shape == (20, 4, 4) and np.allclose(np.linalg.det(s[:, :3, :3]), 1.0)
     # the fused set holds both strategies and every success is in the GMM data
     fused = first.records[4].summary
-    assert fused["discriminated"] > 0 and fused["transferred"] == 1
+    assert fused["discriminated"] > 0 and fused["transferred"] == 1 and fused["registered"] == 1
     # the primitive starts where the demo's hand starts
     assert sk.primitive.n_demos == 1
 
@@ -211,3 +211,19 @@ def test_few_shot_demos_of_different_tasks_are_refused(world: dict[str, Path], t
     with pytest.raises(VilError) as e:
         learn([world["demo"], other], tiny_config(world["weights"]), tmp_path / "out")
     assert e.value.stage == "demo" and "same task" in str(e.value)
+
+
+def test_table_clearance_of_grasps_on_the_upright_canonical_object() -> None:
+    from vil_app.geometry.se3 import make_T
+    from vil_app.grasping.collision import hand_spheres, plane_clearance
+    from vil_app.grasping.hand_model import load_hand
+
+    hand = load_hand(side="right")
+    down = np.diag([1.0, -1.0, -1.0])  # approach (hand z) pointing down
+    side = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # approach along -x, level
+    poses = np.stack([make_T(down, [0.0, 0.04, 0.16]),  # from above the rim
+                      make_T(side, [0.12, 0.0, 0.06]),  # from the side, palm 6 cm up
+                      make_T(side, [0.12, 0.0, 0.01])])  # the same, palm 1 cm up: fingers in the table
+    c, r, _ = hand_spheres(hand)
+    h = plane_clearance(poses, c, r, np.array([0.0, 0.0, 1.0]), 0.0, pregrasp_distance=0.08)
+    assert (h > 0.01).tolist() == [True, True, False]

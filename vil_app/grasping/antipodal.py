@@ -30,7 +30,7 @@ import numpy as np
 import trimesh
 
 from vil_app.errors import VilError
-from vil_app.grasping.collision import CollisionConfig, HandCollisionChecker
+from vil_app.grasping.collision import CollisionConfig, HandCollisionChecker, plane_clearance
 from vil_app.grasping.hand_model import HandGeometry
 from vil_app.grasping.mesh_query import MeshQuery
 
@@ -53,6 +53,9 @@ class AntipodalConfig:
     min_closing_points: int = 3  # object surface points needed inside the closing region
     min_depth: float = 0.008  # grasp centre this far in front of the palm at the deepest (m)
     max_approach_z: float = 1.0  # largest object-frame z of the approach axis (< 1 drops grasps from below)
+    support_clearance: float | None = None
+    """With a value: the object stands on its z = 0 plane, and the open hand must stay this far (m)
+    above it at the grasp and the pre-grasp pose."""
     orientation_weight: float = 0.05  # metres per unit of approach-direction change in the FPS
     width_bin_ratio: float = 1.5  # width bins (a factor apart) that share the candidates equally
 
@@ -266,6 +269,10 @@ def sample_antipodal_grasps(
         n_tried += T.shape[0]
         idx = np.nonzero(~checker.approach_collides(T, cfg.pregrasp_distance, cfg.approach_steps))[0]
         idx = idx[checker.closing_counts(T[idx]) >= cfg.min_closing_points]
+        if cfg.support_clearance is not None:
+            h = plane_clearance(T[idx], checker.centres, checker.radii, np.array([0.0, 0.0, 1.0]), 0.0,
+                                cfg.pregrasp_distance)
+            idx = idx[h > cfg.support_clearance]
         poses_l.append(T[idx])
         scores_l.append(score[idx])
         contacts_l.append(np.stack([a[idx], b[idx]], axis=1))

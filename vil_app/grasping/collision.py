@@ -60,6 +60,26 @@ def _transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.matmul(points, np.swapaxes(T[:, :3, :3], 1, 2)) + T[:, None, :3, 3]
 
 
+def hand_spheres(hand: HandGeometry, cfg: CollisionConfig = CollisionConfig()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The open hand's collision spheres: centres (S, 3) in the hand frame, radii (S,), box index (S,)."""
+    cs, rs = zip(*(box_spheres(b, cfg.sphere_spacing, cfg.max_sphere_radius) for b in hand.collision_boxes))
+    return np.concatenate(cs), np.concatenate(rs), np.concatenate([np.full(len(c), i) for i, c in enumerate(cs)])
+
+
+def plane_clearance(T_hand: np.ndarray, centres: np.ndarray, radii: np.ndarray, normal: np.ndarray, offset: float,
+                    pregrasp_distance: float = 0.0) -> np.ndarray:
+    """(N,) least height of the hand's spheres above the plane ``normal . p + offset = 0`` (in the
+    poses' frame), at each pose and at its pre-grasp pose ``pregrasp_distance`` back along -z."""
+    T = np.asarray(T_hand, dtype=np.float64).reshape(-1, 4, 4)
+    out = np.full(T.shape[0], np.inf)
+    for d in {0.0, float(pregrasp_distance)}:
+        Td = T.copy()
+        Td[:, :3, 3] -= d * Td[:, :3, 2]
+        h = _transform_points(Td, centres) @ normal + offset - radii[None, :]
+        out = np.minimum(out, h.min(axis=1))
+    return out
+
+
 class SdfGrid:
     """Signed distance of a mesh sampled on a padded regular grid (negative inside); points
     outside the grid read as ``pad`` (at least that far from the surface)."""
@@ -91,10 +111,7 @@ class HandCollisionChecker:
                  seed: int = 0, query: MeshQuery | None = None) -> None:
         self.hand = hand
         self.cfg = cfg
-        cs, rs = zip(*(box_spheres(b, cfg.sphere_spacing, cfg.max_sphere_radius) for b in hand.collision_boxes))
-        self.centres = np.concatenate(cs)
-        self.radii = np.concatenate(rs)
-        self.box_of_sphere = np.concatenate([np.full(len(c), i) for i, c in enumerate(cs)])
+        self.centres, self.radii, self.box_of_sphere = hand_spheres(hand, cfg)
         self.sdf = SdfGrid(mesh, cfg.sdf_spacing, pad=float(self.radii.max()) + 0.01, query=query)
         pts, _ = trimesh.sample.sample_surface_even(mesh, cfg.n_object_points, seed=seed)
         self.object_points = np.asarray(pts, dtype=np.float64)

@@ -8,6 +8,9 @@ plus points filling the hand's closing region); the ``top_k`` nearest are kept.
 optimisation (``mimo.transfer.transfer_pose``) and joined by ``n_perturb`` small seeded
 perturbations of it; transferred poses that make the open hand penetrate the canonical object
 are backed off along the approach axis (as in retargeting).
+(iii) **Registered transfer** (optional): the demo grasp carried by the canonical frame
+registered on the demo object (``grasping.inference.transfer_object_frame``), with as many
+perturbations; it does not depend on the descriptors resolving the object's azimuth.
 The fused set keeps where every grasp came from.
 """
 
@@ -25,7 +28,7 @@ from vil_app.grasping.collision import HandCollisionChecker
 from vil_app.grasping.hand_model import HandGeometry
 
 QueryKind = Literal["keypoints", "keypoints+closing"]
-PROVENANCE = ("discriminated", "transferred", "perturbed")
+PROVENANCE = ("discriminated", "transferred", "registered", "perturbed")
 
 
 @dataclass(frozen=True)
@@ -47,7 +50,7 @@ class DiscriminateConfig:
 class FusedGrasps:
     """``poses`` (N, 4, 4) ``T_obj_hand`` on the canonical object; ``distance`` (N,) L1 pose
     descriptor distance to the demo grasp (lower = more similar); ``provenance`` (N,) one of
-    ``discriminated``/``transferred``/``perturbed``; ``candidate_index`` (N,) index into the
+    ``discriminated``/``transferred``/``registered``/``perturbed``; ``candidate_index`` (N,) index into the
     candidate set (-1 for transferred/perturbed). ``candidate_distance`` (M,) is the distance of
     every candidate (for colouring them by similarity); ``T_transferred`` the raw transfer
     result and ``transfer_loss`` its loss; ``query_points`` (Q, 3) the hand-frame queries."""
@@ -138,6 +141,7 @@ def discriminate_and_transfer(
     checker: HandCollisionChecker,
     cfg: DiscriminateConfig = DiscriminateConfig(),
     seed: int = 0,
+    T_registered: np.ndarray | None = None,
 ) -> FusedGrasps:
     """Fuse (i) the ``top_k`` candidates most similar to the demo grasp and (ii) the demo grasp
     transferred to the canonical object plus perturbations.
@@ -145,7 +149,8 @@ def discriminate_and_transfer(
     ``demo_points``: the demo source cloud (complete, e.g. MIMO-reconstructed) in some frame;
     ``T_demo_hand``: the (retargeted, robot) demo grasp in that frame; ``canonical_points``: a
     cloud of the canonical object in its own frame; ``candidates``: (M, 4, 4) ``T_obj_hand`` on
-    it; ``checker``: the open-hand collision checker of the canonical mesh."""
+    it; ``checker``: the open-hand collision checker of the canonical mesh; ``T_registered``:
+    the demo grasp already carried onto the canonical object by a registered object frame."""
     from vil_app.mimo.transfer import transfer_pose
 
     candidates = np.asarray(candidates, dtype=np.float64).reshape(-1, 4, 4)
@@ -162,13 +167,17 @@ def discriminate_and_transfer(
     with torch.enable_grad():
         tr = transfer_pose(mimo, demo_points, np.asarray(T_demo_hand, dtype=np.float64), X, canonical_points,
                            n_starts=cfg.n_starts, iters=cfg.iters, seed=int(rng.integers(2**31)))
-    extra = np.concatenate([tr.T[None], perturb(tr.T, cfg.n_perturb, rng, cfg.perturb_translation,
-                                                 cfg.perturb_rotation_deg)])
-    extra = back_off(extra, checker, cfg.backoff_step, cfg.max_backoff)
+    extra = [tr.T[None], perturb(tr.T, cfg.n_perturb, rng, cfg.perturb_translation, cfg.perturb_rotation_deg)]
+    prov_extra = ["transferred"] + ["perturbed"] * cfg.n_perturb
+    if T_registered is not None:
+        T_r = np.asarray(T_registered, dtype=np.float64)
+        extra += [T_r[None], perturb(T_r, cfg.n_perturb, rng, cfg.perturb_translation, cfg.perturb_rotation_deg)]
+        prov_extra += ["registered"] + ["perturbed"] * cfg.n_perturb
+    extra = back_off(np.concatenate(extra), checker, cfg.backoff_step, cfg.max_backoff)
     extra_dist = descriptor_distances(mimo, lat_can, ref, extra, X, cfg.batch)
 
     poses = np.concatenate([candidates[top], extra])
-    prov = np.array(["discriminated"] * len(top) + ["transferred"] + ["perturbed"] * cfg.n_perturb)
+    prov = np.array(["discriminated"] * len(top) + prov_extra)
     idx = np.concatenate([top, -np.ones(len(extra), dtype=np.int64)])
     return FusedGrasps(
         poses=poses,
@@ -180,5 +189,6 @@ def discriminate_and_transfer(
         transfer_loss=float(tr.loss),
         query_points=X,
         counts={"candidates": int(candidates.shape[0]), "discriminated": len(top),
-                "transferred": 1, "perturbed": int(cfg.n_perturb)},
+                "transferred": 1, "registered": int(T_registered is not None),
+                "perturbed": int(cfg.n_perturb) * (2 if T_registered is not None else 1)},
     )

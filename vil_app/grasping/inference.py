@@ -5,31 +5,39 @@ the R-NDF-style reference descriptors.
 
 Transfer is done in two steps so that every grasp costs one batched optimisation instead of a
 full multi-start search each: (1) the canonical object's frame is transferred to the observed
-object (multi-start pose transfer with object-centred queries), which gives every GMM grasp an
-initial pose; (2) all grasps are refined together by matching their own hand-query pose
-descriptors (one start each, one batched forward per iteration)."""
+object (multi-start pose transfer with object-centred queries, each start then refined by ICP
+onto the completed and the observed cloud, the best fit kept), which gives every GMM grasp an
+initial pose; (2) optionally (``grasp_iters`` > 0) all grasps are refined together by matching
+their own hand-query pose descriptors (one start each, one batched forward per iteration)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from vil_app.geometry.se3 import invert_T
 from vil_app.mimo.field import Latent, MimoField
-from vil_app.mimo.transfer import TransferResult, optimise_pose, transfer_pose
+from vil_app.mimo.transfer import (RegistrationConfig, TransferResult, ViewEvidence, optimise_pose, register_starts,
+                                  transfer_pose)
 
 
 @dataclass(frozen=True)
 class TransferConfig:
-    object_queries: int = 300
+    object_queries: int = 150
     object_starts: int = 10
-    object_iters: int = 100
+    object_iters: int = 50  # the ICP registration refines the starts (measured: 10 s -> 1.9 s per object)
     grasp_iters: int = 40
+    """Per-grasp descriptor refinement after the object frame (0: the grasps ride on the frame)."""
+    placement_iters: int = 100
+    """Descriptor refinement of the placement keypoint frames (0: the demonstrated relation of
+    the two object frames is used as it is)."""
     lr: float = 0.01
     noise: float = 0.0025
     seed: int = 0
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
 
 @dataclass(frozen=True)
@@ -48,15 +56,25 @@ def transfer_object_frame(
     canonical_cloud: np.ndarray,
     observed_cloud: np.ndarray,
     cfg: TransferConfig = TransferConfig(),
+    evidence: ViewEvidence | None = None,
 ) -> TransferResult:
     """``T_world_canon``: the canonical object's frame placed on the observed (completed) cloud,
-    by matching the descriptors of points of the canonical cloud."""
+    by matching the descriptors of points of the canonical cloud, each start then registered
+    (ICP) onto the completed cloud plus the view's evidence (partial points, camera, support
+    plane) when enabled (``mimo.transfer.register_starts``)."""
     rng = np.random.default_rng(cfg.seed)
     X = canonical_cloud[rng.choice(len(canonical_cloud), min(cfg.object_queries, len(canonical_cloud)), replace=False)]
-    return transfer_pose(
+    res = transfer_pose(
         field, canonical_cloud, np.eye(4), X, observed_cloud,
         n_starts=cfg.object_starts, iters=cfg.object_iters, seed=cfg.seed, lr=2 * cfg.lr, noise=cfg.noise,
     )
+    if not cfg.registration.enabled:
+        return res
+    reg = register_starts(res, canonical_cloud, observed_cloud, evidence, cfg.registration)
+    lat_c, lat_o = field.encode(canonical_cloud), field.encode(observed_cloud)
+    ref = field.pose_descriptor(lat_c, np.eye(4)[None], X)[0]
+    loss = float(np.abs(field.pose_descriptor(lat_o, reg.T[None], X)[0] - ref).sum(-1).mean())
+    return dataclasses.replace(reg, loss=loss)
 
 
 def refine_by_descriptors(
@@ -87,12 +105,18 @@ def transfer_grasps(
     hand_queries: np.ndarray,
     observed_cloud: np.ndarray,
     cfg: TransferConfig = TransferConfig(),
+    evidence: ViewEvidence | None = None,
 ) -> TransferredGrasps:
-    """GMM grasps (canonical frame) -> poses on the observed object."""
-    obj = transfer_object_frame(field, canonical_cloud, observed_cloud, cfg)
+    """GMM grasps (canonical frame) -> poses on the observed object (``observed_cloud``: the
+    completed cloud; ``evidence``: the view it was completed from)."""
+    obj = transfer_object_frame(field, canonical_cloud, observed_cloud, cfg, evidence)
     T_init = obj.T[None] @ T_canon_hand
     lat_c = field.encode(canonical_cloud)
     lat_o = field.encode(observed_cloud)
+    if cfg.grasp_iters <= 0:
+        ref = field.pose_descriptor(lat_c, T_canon_hand, hand_queries)
+        losses = np.abs(field.pose_descriptor(lat_o, T_init, hand_queries) - ref).sum(-1).mean(-1)
+        return TransferredGrasps(T_init, losses, obj.T, obj)
     T, losses = refine_by_descriptors(
         field, lat_c, T_canon_hand, hand_queries, lat_o, T_init, cfg.grasp_iters, cfg.lr, cfg.noise, cfg.seed
     )
@@ -122,7 +146,9 @@ def plan_placement(
 ) -> PlacementPlan:
     """R-NDF relational transfer with the skill's reference descriptors: the keypoint frame is
     found on the observed target and on the observed source (each by descriptor matching,
-    started from the canonical frames' transfer); ``T_move = T_kp_target @ inv(T_kp_source)``."""
+    started from the canonical frames' transfer; with ``placement_iters`` = 0 the started frames
+    are kept, i.e. the demonstrated relation of the two object frames);
+    ``T_move = T_kp_target @ inv(T_kp_source)``."""
     X = np.asarray(placement.query_points, dtype=np.float64)
     out = []
     for field, cloud, desc, T_init in (
@@ -130,9 +156,13 @@ def plan_placement(
         (source_field, source_cloud, placement.source_descriptors, T_world_canon_source @ placement.T_source_keypoint),
     ):
         lat = field.encode(cloud)
+        if cfg.placement_iters <= 0:
+            loss = np.abs(field.pose_descriptor(lat, T_init[None], X)[0] - np.asarray(desc)).sum(-1).mean()
+            out.append((T_init, float(loss)))
+            continue
         d = torch.as_tensor(np.asarray(desc), dtype=torch.float32)
         with torch.enable_grad():
-            T, loss = optimise_pose(field, lat, d, X, T_init[None], iters=cfg.object_iters, lr=cfg.lr,
+            T, loss = optimise_pose(field, lat, d, X, T_init[None], iters=cfg.placement_iters, lr=cfg.lr,
                                     noise=cfg.noise, seed=cfg.seed)
         out.append((T[0], float(loss[0])))
     (T_kt, lt), (T_ks, ls) = out

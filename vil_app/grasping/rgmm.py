@@ -324,8 +324,9 @@ def _init_means(
     return means, labels
 
 
-def _n_params(k: int) -> int:
-    return (k - 1) + k * (TANGENT_DIM + TANGENT_DIM * (TANGENT_DIM + 1) // 2)
+def _n_params(k: int, diagonal: bool = False) -> int:
+    n_cov = TANGENT_DIM if diagonal else TANGENT_DIM * (TANGENT_DIM + 1) // 2
+    return (k - 1) + k * (TANGENT_DIM + n_cov)
 
 
 def fit_k(
@@ -376,9 +377,9 @@ def fit_k(
     return RGMM(weights=weights, means=means, covariances=covs, log_likelihood=ll, n_samples=n)
 
 
-def bic_score(model: RGMM) -> float:
+def bic_score(model: RGMM, diagonal: bool = False) -> float:
     """Bayesian information criterion: -2 log L + (#free parameters) log N."""
-    return -2.0 * model.log_likelihood + _n_params(model.n_components) * float(np.log(model.n_samples))
+    return -2.0 * model.log_likelihood + _n_params(model.n_components, diagonal) * float(np.log(model.n_samples))
 
 
 def fit(
@@ -390,13 +391,21 @@ def fit(
     shrinkage: float = 1e-3,
     min_variance: tuple[float, float] = (1e-6, 1e-5),
     min_points_per_component: int = TANGENT_DIM + 1,
+    covariance: str = "full",
 ) -> RGMM:
     """Fit RGMMs with every number of components in ``k_range`` (a ``(lo, hi)`` inclusive pair
     or an iterable of ints), ``n_init`` seeded restarts each, and return the one with the lowest
     BIC (its ``bic`` field lists all). Only ``k`` with at least ``min_points_per_component``
     poses per component are tried (fewer cannot support a full 6x6 covariance, and their
-    near-singular fits would win BIC); ``k = 1`` always is. Components are ordered by decreasing
-    weight."""
+    near-singular fits would win BIC); ``k = 1`` always is. ``covariance``: ``full`` 6x6, or
+    ``diag`` (6 variances per component: BIC then charges 13 instead of 28 parameters per
+    component, so a few tight clusters of grasps are not merged into one broad Gaussian).
+    Components are ordered by decreasing weight."""
+    if covariance not in ("full", "diag"):
+        raise VilError(f"covariance must be full or diag, got {covariance!r}")
+    diagonal = covariance == "diag"
+    if diagonal:
+        shrinkage = 1.0
     pos, quat = poses_to_pos_quat(poses)
     n = pos.shape[0]
     if n < 2:
@@ -419,7 +428,7 @@ def fit(
             if best_k is None or m.log_likelihood > best_k.log_likelihood:
                 best_k = m
         assert best_k is not None
-        b = bic_score(best_k)
+        b = bic_score(best_k, diagonal)
         bics[k] = b
         if b < best_bic:
             best, best_bic = best_k, b

@@ -6,10 +6,13 @@ phi(T, X | P_target) matches phi(T_ref, X | P_ref) in L1. Many random starts (un
 are optimised together in one batched forward pass with Adam; query noise decays over the
 iterations; the start with the lowest final loss is kept.
 ``relational_transfer``: R-NDF style placement from the demo's last frame.
+``register_starts``: geometric refinement of an object-frame transfer's starts (ICP of the
+reference object's cloud onto the observation), the best kept by Chamfer distance.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +34,7 @@ class TransferResult:
     all_loss: np.ndarray  # (S,)
     iters: int
     seconds: float
+    fit: float = float("nan")  # symmetric Chamfer distance (m) of the registered reference, if registered
 
 
 def box_queries(half_extent: np.ndarray | float, n: int, seed: int = 0) -> np.ndarray:
@@ -117,8 +121,6 @@ def transfer_pose(field: MimoField, ref_points: np.ndarray, T_ref: np.ndarray, q
     """Transfer ``T_ref`` (pose on the reference cloud, world frame) to the target cloud.
 
     Both clouds should be complete (use ``complete_cloud`` on partial views first)."""
-    import time
-
     t_start = time.perf_counter()
     ref_points = np.asarray(ref_points, dtype=np.float64)
     target_points = np.asarray(target_points, dtype=np.float64)
@@ -134,6 +136,149 @@ def transfer_pose(field: MimoField, ref_points: np.ndarray, T_ref: np.ndarray, q
                                    noise=noise, seed=seed)
     best = int(np.argmin(losses))
     return TransferResult(Ts[best], float(losses[best]), Ts, losses, iters, time.perf_counter() - t_start)
+
+
+@dataclass(frozen=True)
+class ViewEvidence:
+    """What one view says about an object besides its completed cloud: the observed (partial)
+    ``points``, the ``camera_centre`` they were seen from (free space along the rays), and the
+    upward ``support_normal`` of the table it rests on, if it rests on one."""
+
+    points: np.ndarray
+    camera_centre: np.ndarray | None = None
+    support_normal: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    """ICP refinement of object-frame transfers (``register_starts``)."""
+
+    enabled: bool = True
+    max_distance: float = 0.01  # m, ICP correspondence distance
+    iters: int = 40
+    azimuth_steps: int = 12
+    """Turns about the up (z) axis tried from each of the ``azimuth_bases`` best registered starts."""
+    azimuth_bases: int = 2
+    flip: bool = True
+    """Also sweep each base turned upside down: on the pour_mug demo all 8 descriptor starts can
+    converge with the mug upside down, and free space must then choose between both."""
+    free_space_weight: float = 0.05
+    """m of Chamfer distance that a pose placing all of the reference in seen-through space costs."""
+    free_space_margin: float = 0.005  # m: a point this much in front of the observed surface is a violation
+    free_space_angle: float = 0.01  # rad: rays within this angle count as the same ray
+    snap_deg: float = 20.0
+    """With a support normal: a registered up axis (z) within this angle of it (or of its
+    opposite) is turned onto it. An object resting on a table in one of these categories' stable
+    poses stands exactly upright (or upside down); the registration's residual tilt (measured:
+    7-15 deg on the bundled place demos) would tilt the demonstrated placement."""
+
+
+def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    from scipy.spatial import cKDTree
+
+    return float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+
+
+def free_space_violation(points: np.ndarray, observed: np.ndarray, camera_centre: np.ndarray,
+                         margin: float = 0.005, angle: float = 0.01) -> float:
+    """Fraction of ``points`` that lie in space the camera saw through: along their ray from the
+    camera, every observed point within ``angle`` rad is more than ``margin`` farther away.
+    (No library scores a pose hypothesis against one view's free space; a k-d tree over unit ray
+    directions does it in a few milliseconds.)"""
+    from scipy.spatial import cKDTree
+
+    dq = np.asarray(points, dtype=np.float64) - camera_centre
+    rq = np.linalg.norm(dq, axis=1)
+    do = np.asarray(observed, dtype=np.float64) - camera_centre
+    ro = np.linalg.norm(do, axis=1)
+    tree = cKDTree(do / ro[:, None])
+    nearest = np.full(len(dq), np.inf)
+    # the nearest observed range among each ray's neighbours (sparse matrix of pairs)
+    pairs = tree.sparse_distance_matrix(cKDTree(dq / rq[:, None]), angle, output_type="coo_matrix")
+    np.minimum.at(nearest, pairs.col, ro[pairs.row])
+    seen = np.isfinite(nearest)
+    return float(np.mean(seen & (nearest > rq + margin)))
+
+
+def register_starts(result: TransferResult, ref_points: np.ndarray, target_points: np.ndarray,
+                    evidence: ViewEvidence | None = None,
+                    cfg: RegistrationConfig = RegistrationConfig()) -> TransferResult:
+    """Refine every start of an object-frame transfer (``ref_points`` in the reference object's
+    own frame, placed by ``result.all_T``) by point-to-point ICP onto the target cloud joined by
+    the really observed points, then sweep the best ``cfg.azimuth_bases`` of them about their
+    own z axis (``cfg.azimuth_steps`` turns, each ICP-refined); keep the lowest score: symmetric
+    Chamfer distance of the placed reference to that cloud, plus (with the evidence's camera)
+    ``free_space_weight`` x the fraction of it in seen-through space. (A support-plane term, the
+    lowest point of a resting object on the table, was measured and dropped: the canonical
+    object's height differs from the instance's, so it moved correct poses as often as wrong ones.)
+
+    Why: the descriptor loss alone leaves the azimuth of a mug 30-110 deg off on one-view
+    reconstructions (handle not resolved) and can prefer an upside-down mug; ICP alone cannot
+    turn a nearly axisymmetric body to its handle (it is stuck within a few degrees of its start),
+    hence the sweep about the category's up axis (z in every canonical frame, DESIGN.md), upright
+    and upside down."""
+    import open3d as o3d
+
+    t0 = time.perf_counter()
+    ref = np.asarray(ref_points, dtype=np.float64)
+    tgt = np.asarray(target_points, dtype=np.float64)
+    obs = np.asarray(evidence.points, dtype=np.float64) if evidence is not None else np.zeros((0, 3))
+    if len(obs):
+        tgt = np.concatenate([tgt, obs])
+    src_pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ref))
+    tgt_pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(tgt))
+    est = o3d.pipelines.registration.TransformationEstimationPointToPoint()
+    crit = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=cfg.iters)
+    c = None if evidence is None or evidence.camera_centre is None else np.asarray(evidence.camera_centre, np.float64)
+
+    def refine(starts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        Ts = np.stack([np.asarray(o3d.pipelines.registration.registration_icp(
+            src_pc, tgt_pc, cfg.max_distance, T0, est, crit).transformation) for T0 in starts])
+        placed = [ref @ T[:3, :3].T + T[:3, 3] for T in Ts]
+        fits = np.array([_chamfer(p, tgt) for p in placed])
+        score = fits.copy()
+        if c is not None and len(obs):
+            score += cfg.free_space_weight * np.array([
+                free_space_violation(p, obs, c, cfg.free_space_margin, cfg.free_space_angle) for p in placed])
+        return Ts, fits, score
+
+    Ts, fits, score = refine(result.all_T)
+    losses = np.asarray(result.all_loss, dtype=np.float64)
+    if cfg.azimuth_steps > 1 and cfg.azimuth_bases > 0:
+        centre = ref.mean(axis=0)
+        turns = [make_T(Rotation.from_euler("z", a).as_matrix()) for a in
+                 np.linspace(0.0, 2 * np.pi, cfg.azimuth_steps, endpoint=False)[1:]]
+        if cfg.flip:  # the same sweep upside down (180 deg about x first)
+            flip = make_T(Rotation.from_euler("x", np.pi).as_matrix())
+            turns += [Rz @ flip for Rz in [np.eye(4)] + turns]
+        # T @ C @ Rz @ inv(C): the placed reference turned about its own z axis through its centre
+        C, Ci = make_T(t=centre), make_T(t=-centre)
+        bases = np.argsort(score)[: cfg.azimuth_bases]
+        swept = np.stack([Ts[b] @ C @ Rz @ Ci for b in bases for Rz in turns])
+        Ts2, fits2, score2 = refine(swept)
+        Ts, fits, score = np.concatenate([Ts, Ts2]), np.concatenate([fits, fits2]), np.concatenate([score, score2])
+        losses = np.concatenate([losses, np.repeat(losses[bases], len(turns))])
+    best = int(np.argmin(score))
+    T_best = Ts[best]
+    if evidence is not None and evidence.support_normal is not None:
+        T_best = snap_up_axis(T_best, ref.mean(axis=0), np.asarray(evidence.support_normal, np.float64), cfg.snap_deg)
+    return TransferResult(T_best, float(losses[best]), Ts, losses, result.iters,
+                          result.seconds + time.perf_counter() - t0, float(fits[best]))
+
+
+def snap_up_axis(T: np.ndarray, centre: np.ndarray, normal: np.ndarray, max_deg: float) -> np.ndarray:
+    """``T`` turned about the placed ``centre`` (reference frame) by the smallest rotation that puts
+    its z axis on ``normal`` (or on ``-normal``, whichever is nearer), if that is within ``max_deg``."""
+    n = normal / np.linalg.norm(normal)
+    z = T[:3, 2]
+    target = n if z @ n >= 0 else -n
+    ang = np.degrees(np.arccos(np.clip(z @ target, -1.0, 1.0)))
+    if ang > max_deg or ang < 1e-9:
+        return T
+    axis = np.cross(z, target)
+    R = Rotation.from_rotvec(axis / np.linalg.norm(axis) * np.radians(ang)).as_matrix()
+    c = T[:3, :3] @ centre + T[:3, 3]
+    return make_T(R, c - R @ c) @ T
 
 
 @dataclass(frozen=True)

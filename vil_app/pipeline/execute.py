@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import trimesh
 
 from vil_app.config import save_config
 from vil_app.errors import VilError
@@ -48,14 +49,38 @@ class ExecuteConfig:
     refine_top: int = 6
     """Refine at most this many of the best-scored grasps (each until p >= xi or refine_steps)."""
     camera_noise: bool = True
+    max_backoff: float = 0.03
+    """Grasps are backed off along their approach axis until free of the reconstruction (m, at most)."""
+    min_closing_points: int = 40
+    table_clearance: float = 0.01
+    """Least height (m) of the open hand above the table at the grasp and pre-grasp poses."""
+    """Reconstruction points (of 4000) between the fingers for a grasp to count as feasible."""
     pregrasp_offset: float = 0.10
+    lift_height: float = 0.08
+    """After closing, the hand lifts the source straight up this far (m) before the task motion,
+    so that the grasp check does not depend on the shape of the demonstrated motion."""
+    lift_seconds: float = 0.8
+    straight_line_steps: int = 5
+    hover_height: float = 0.15
+    approach_waypoints: int = 12
+    approach_seconds: float = 3.0
+    """The approach reaches this far (m) above the pre-grasp pose, then descends to it in a line."""
+    approach_push_tolerance: float = 0.01
+    """The source pushed farther than this (m) by the approach: the trial fails as collision_at_approach."""
+    """Cartesian waypoints of the final approach (pre-grasp -> grasp) and of the lift."""
     lift_check_height: float = 0.05
     """Grasp success: the source rose at least this much above its start and moves with the hand."""
     vmp_waypoints: int = 14
     transport_seconds: float = 4.0
-    object_transfer_iters: int = 100
+    object_transfer_iters: int = 50
     object_transfer_starts: int = 10
     grasp_transfer_iters: int = 40
+    """Per-grasp descriptor refinement after the object frame (0: grasps ride on the frame)."""
+    placement_transfer_iters: int = 100
+    """Descriptor refinement of the placement keypoint frames (0: the demonstrated relation of
+    the two registered object frames)."""
+    register_frames: bool = True
+    """Refine the object-frame transfers by ICP onto the completed and observed clouds."""
     completion_points: int = 1500
     record_every_steps: int = 20
     """Log the robot and objects to the recording every this many physics steps."""
@@ -116,6 +141,17 @@ class _EpisodeLogger:
                                       time_offset=self.t_offset)
         palm = sim.link_pose(f"{self.side}_palm")
         self.rec.log("execute/world/palm", _rr().Points3D([palm[:3, 3]], radii=0.004, colors=[[250, 200, 0]]))
+
+
+def _line(T_a: np.ndarray, T_b: np.ndarray, n: int) -> list[np.ndarray]:
+    """``n`` poses from ``T_a`` (excluded) to ``T_b`` on the straight line between their origins,
+    with ``T_b``'s rotation (here both have the same one)."""
+    out = []
+    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+        T = T_b.copy()
+        T[:3, 3] = (1.0 - s) * T_a[:3, 3] + s * T_b[:3, 3]
+        out.append(T)
+    return out
 
 
 def _rr() -> Any:
@@ -202,6 +238,25 @@ class Executor:
         swap = misfit(self.source_field, b) + misfit(self.target_field, a)
         return (a, b) if keep <= swap else (b, a)
 
+    def _feasible(self, mesh: Any, T_world_hand: np.ndarray, table: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Grasps checked against the reconstructed source and the table: each is backed off
+        along its approach axis until the open hand is free of the reconstruction (at most
+        ``max_backoff``); feasible = free on the straight approach from the pre-grasp pose, at
+        least ``min_closing_points`` reconstruction points between the fingers, and every hand
+        sphere ``table_clearance`` above the table at the grasp and the pre-grasp pose (the
+        skill's grasps were tried on a floating object, and one under the object's base drives
+        the fingers into the table). Infeasible grasps are tried last."""
+        from vil_app.grasping.collision import HandCollisionChecker, plane_clearance
+        from vil_app.grasping.discriminate import back_off
+
+        cfg = self.cfg
+        checker = HandCollisionChecker(mesh, self.hand)
+        T = back_off(T_world_hand, checker, 0.001, cfg.max_backoff)
+        ok = ~checker.approach_collides(T, cfg.pregrasp_offset)
+        ok &= checker.closing_counts(T) >= cfg.min_closing_points
+        h = plane_clearance(T, checker.centres, checker.radii, table.normal, table.offset, cfg.pregrasp_offset)
+        return T, ok & (h > cfg.table_clearance)
+
     def _score(self, latent: Any, T_world_hand: np.ndarray) -> np.ndarray:
         """Evaluator success probabilities (NaN without an evaluator)."""
         if self.evaluator is None:
@@ -219,6 +274,7 @@ class Executor:
     def run_trial(self, index: int) -> TrialReport:
         from vil_app.grasping.inference import TransferConfig, plan_placement, transfer_grasps, transfer_object_frame
         from vil_app.mimo.field import complete_cloud
+        from vil_app.mimo.transfer import RegistrationConfig, ViewEvidence
         from vil_app.motion.vmp import ViaPoint
         from vil_app.pipeline.trial_scene import make_trial_scene, trial_instances
         from vil_app.sim.rearrange import check_place, check_pour
@@ -264,7 +320,8 @@ class Executor:
         src_partial, tgt_partial = self._assign_roles(obs.clouds)
         lap("perception")
 
-        src_cloud = complete_cloud(self.source_field, src_partial, cfg.completion_points, seed=index)
+        src_mesh = self.source_field.reconstruct(src_partial)
+        src_cloud = np.asarray(trimesh.sample.sample_surface(src_mesh, cfg.completion_points, seed=index)[0])
         tgt_cloud = complete_cloud(self.target_field, tgt_partial, cfg.completion_points, seed=index + 1)
         lap("reconstruction")
         if self.rec is not None:
@@ -276,11 +333,18 @@ class Executor:
             log_points(self.rec, "mimo/reconstruction/target", tgt_cloud, (120, 170, 230))
 
         tcfg = TransferConfig(object_starts=cfg.object_transfer_starts, object_iters=cfg.object_transfer_iters,
-                              grasp_iters=cfg.grasp_transfer_iters, seed=int(rng.integers(1 << 31)))
+                              grasp_iters=cfg.grasp_transfer_iters, placement_iters=cfg.placement_transfer_iters,
+                              seed=int(rng.integers(1 << 31)),
+                              registration=RegistrationConfig(enabled=cfg.register_frames))
         G = skill.sample_grasps(cfg.grasp_samples, rng)
-        tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, src_cloud, tcfg)
+        src_view = ViewEvidence(src_partial, T_wc[:3, 3], obs.table.normal)
+        tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, src_cloud, tcfg,
+                             src_view)
         T_cands = tg.T_world_hand
         lap("grasp_transfer")
+        T_cands, feasible = self._feasible(src_mesh, T_cands, obs.table)
+        report.metrics["feasible_grasps"] = int(feasible.sum())
+        lap("feasibility")
         lat_src = self.source_field.encode(src_cloud)
         p = self._score(lat_src, T_cands)
         if self.evaluator is not None:
@@ -289,9 +353,9 @@ class Executor:
             for k in np.argsort(-p)[: cfg.refine_top]:
                 if p[k] < cfg.xi:
                     T_cands[k], p[k] = self._refine(lat_src, T_cands[k])
-            order = np.argsort(-p)
+            order = np.lexsort((-p, ~feasible))
         else:
-            order = np.argsort(tg.losses)
+            order = np.lexsort((tg.losses, ~feasible))
         lap("evaluation")
         if self.rec is not None:
             from vil_app.viz.rgbd import log_frames
@@ -303,7 +367,8 @@ class Executor:
             T = T_cands[k]
             T_pre = T @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
             try:
-                sim.plan_hand_poses(self.side, [T_pre, T])
+                sim.plan_hand_poses(self.side, [make_T(t=[0.0, 0.0, cfg.hover_height]) @ T_pre, T_pre, T,
+                                                make_T(t=[0.0, 0.0, cfg.lift_height]) @ T])
             except VilError:
                 continue
             T_grasp = T
@@ -319,7 +384,8 @@ class Executor:
 
             log_axes(self.rec, "grasping/chosen", T_grasp, 0.08)
 
-        tgt_frame = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg)
+        tgt_frame = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg,
+                                          ViewEvidence(tgt_partial, T_wc[:3, 3], obs.table.normal))
         plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
                               tg.T_world_canon, tgt_frame.T, tcfg)
         T_goal = plan.T_move @ T_grasp
@@ -331,10 +397,14 @@ class Executor:
         T_pre = T_grasp @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
         gp = float(np.clip(skill.grasp_phase, 0.05, 0.95))
         vmp = skill.primitive
-        approach_vmp = vmp.adapt(start=T_now @ inv_off, via_points=[ViaPoint(gp, T_pre @ inv_off)])
-        xs_a = np.linspace(1.0, gp, 6)[1:]
-        approach = [T @ off for T in approach_vmp.rollout(xs_a)]
-        transport_vmp = vmp.adapt(goal=T_goal @ inv_off, via_points=[ViaPoint(gp, T_grasp @ inv_off)])
+        # the primitive brings the hand above the pre-grasp pose; from there it descends in a straight
+        # line (measured: the primitive's own path to the pre-grasp pushed the mug 9-22 cm in 3 of 6 trials)
+        T_hover = make_T(t=[0.0, 0.0, cfg.hover_height]) @ T_pre
+        approach_vmp = vmp.adapt(start=T_now @ inv_off, via_points=[ViaPoint(gp, T_hover @ inv_off)])
+        xs_a = np.linspace(1.0, gp, cfg.approach_waypoints + 1)[1:]
+        approach = [T @ off for T in approach_vmp.rollout(xs_a)] + _line(T_hover, T_pre, cfg.straight_line_steps)
+        T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T_grasp
+        transport_vmp = vmp.adapt(goal=T_goal @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
         xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
         transport = [T @ off for T in transport_vmp.rollout(xs_t)]
         if self.rec is not None:
@@ -343,16 +413,26 @@ class Executor:
         lap("motion_planning")
 
         try:
+            T_obj_start = sim.object_pose("source")
             sim.set_hand(self.side, 0.0, 0.35, 0.3)
-            sim.execute_hand_poses(self.side, approach, [0.4] * len(approach))
-            sim.execute_hand_poses(self.side, [T_grasp], [1.0])
+            sim.execute_hand_poses(self.side, approach, [cfg.approach_seconds / len(approach)] * len(approach))
+            report.metrics["pushed_before_pregrasp_m"] = float(np.linalg.norm(sim.object_pose("source")[:3, 3] - T_obj_start[:3, 3]))
+            # pre-grasp -> grasp and the lift as straight lines: joint-space interpolation between
+            # two IK solutions 10 cm apart swings the open hand sideways into the object
+            n = cfg.straight_line_steps
+            sim.execute_hand_poses(self.side, _line(T_pre, T_grasp, n), [1.0 / n] * n)
+            pushed = float(np.linalg.norm(sim.object_pose("source")[:3, 3] - T_obj_start[:3, 3]))
+            report.metrics["pushed_at_approach_m"] = pushed
+            T_hand_err = invert_T(sim.link_pose(f"{self.side}_palm")) @ T_grasp
+            report.metrics["hand_tracking_error_m"] = float(np.linalg.norm(T_hand_err[:3, 3]))
+            if pushed > cfg.approach_push_tolerance:
+                report.reason = "collision_at_approach"
+                return self._finish(report, sim)
             sim.set_hand(self.side, 1.0, 1.0, 0.6)
             z0 = sim.object_pose("source")[2, 3]
             T_palm0 = sim.link_pose(f"{self.side}_palm")
             T_rel0 = invert_T(T_palm0) @ sim.object_pose("source")
-            half = max(1, len(transport) // 3)
-            dt = cfg.transport_seconds / len(transport)
-            sim.execute_hand_poses(self.side, transport[:half], [dt] * half)
+            sim.execute_hand_poses(self.side, _line(T_grasp, T_lift, n), [cfg.lift_seconds / n] * n)
             lifted = sim.object_pose("source")[2, 3] - z0
             T_palm1 = sim.link_pose(f"{self.side}_palm")
             drift = invert_T(T_rel0) @ invert_T(T_palm1) @ sim.object_pose("source")
@@ -362,7 +442,8 @@ class Executor:
             if not report.grasp_success:
                 report.reason = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
                 return self._finish(report, sim)
-            sim.execute_hand_poses(self.side, transport[half:], [dt] * (len(transport) - half))
+            dt = cfg.transport_seconds / len(transport)
+            sim.execute_hand_poses(self.side, transport, [dt] * len(transport))
         except VilError as e:
             report.reason = "unreachable"
             report.metrics["error"] = str(e)

@@ -95,7 +95,16 @@ class ReconstructionConfig:
 
 @dataclass(frozen=True)
 class PlacementConfig:
-    """R-NDF relational transfer of the demonstrated placement to the canonical objects."""
+    """The demonstrated placement carried over to the canonical objects.
+
+    ``frames`` (default): the canonical source and target frames are placed on the demo's
+    objects (MIMO object-frame transfer refined by ICP, ``grasping.inference``), the source at
+    t_g moved by the perceived source motion to t_T; the relation of the two frames is the goal.
+    ``keypoint``: R-NDF relational transfer (a keypoint frame at the closest region at t_T,
+    transferred by descriptors alone onto each canonical object; measured to lose the pouring
+    tilt on one-view reconstructions, ``docs/method.md``)."""
+
+    method: Literal["frames", "keypoint"] = "frames"
 
     n_queries: int = 150  # R-NDF uses 500; on 2 CPU cores each query costs (measured: ~0.8 s per
     # iteration for 10 starts x 300 queries on the shared machine)
@@ -116,6 +125,9 @@ class SimConfig:
     grasp trial (for tasks without a rearrangement check; the GMM then learns every successful
     grasp among the fused, demo-similar candidates)."""
     record_trials: int = 3  # trials re-run with a trace for the recording (successes first)
+    table_clearance: float | None = 0.01
+    """Least height (m) of the open hand above the upright canonical object's support plane at
+    the grasp and pre-grasp poses; None: no table (grasps under the base are then learned too)."""
 
 
 @dataclass(frozen=True)
@@ -124,6 +136,17 @@ class GmmConfig:
     k_max: int = 4
     n_init: int = 3
     max_iter: int = 100
+    min_points_per_component: int = 3
+    """Fewest grasps per component for a k to be tried. Successful grasps come in a few tight
+    clusters (e.g. handle and rim of a mug); requiring 7 per component (a full 6x6 covariance
+    from its own data) left only k = 1 for 13 grasps, whose samples fell between the clusters
+    and held 0 of 24 times on the canonical mug (the cluster grasps themselves: 10 of 13)."""
+    min_std_position: float = 0.002  # m: variance floor of every component (with too few grasps to fill 6x6)
+    min_std_rotation_deg: float = 2.0
+    covariance: Literal["full", "diag"] = "diag"
+    """``diag``: BIC charges 13 parameters per component instead of 28, and with 10-20 grasps it
+    then keeps a mug's handle and rim clusters apart (full: 2 components, 21 % of 24 samples
+    held on the canonical mug; diag: 3 components, 67 %)."""
     robust_copies: int = 8
     """Perturbed copies of each task-relevant grasp re-tried in the grasp trial; the ones that
     hold join the GMM's data. Simulated grasps are fragile, and a GMM fitted to isolated
@@ -146,7 +169,11 @@ class LearnConfig:
     reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
-    candidates: AntipodalConfig = field(default_factory=lambda: AntipodalConfig(n_candidates=200))
+    candidates: AntipodalConfig = field(default_factory=lambda: AntipodalConfig(n_candidates=200, max_approach_z=0.25,
+                                                                               support_clearance=0.01))
+    """The robot meets the object standing on a table: candidates approaching from below
+    (``max_approach_z``) or whose open hand reaches under its base (``support_clearance``) are not
+    sampled."""
     discriminate: DiscriminateConfig = field(default_factory=DiscriminateConfig)
     """(i) discrimination + (ii) direct transfer (vil_app.grasping.discriminate), per demo."""
     sim: SimConfig = field(default_factory=SimConfig)
@@ -197,7 +224,9 @@ class References:
     (Q, D) its pose descriptor on the source P_r; ``T_world_keypoint`` the keypoint frame at t_T;
     ``T_target_keypoint`` / ``T_source_keypoint`` the same frame transferred onto the canonical
     target / source (MIMO); ``T_target_source_goal`` = T_target_keypoint inv(T_source_keypoint);
-    ``target_descriptors`` / ``source_descriptors`` (Q, D) of the keypoint queries on the demo."""
+    ``target_descriptors`` / ``source_descriptors`` (Q, D) of the keypoint queries on the demo;
+    ``T_world_canon_source`` the canonical source's frame registered on the demo source at t_g
+    (NaN with ``placement.method = keypoint``)."""
 
     T_world_humanpalm: np.ndarray
     T_world_robothand: np.ndarray
@@ -211,6 +240,7 @@ class References:
     target_descriptors: np.ndarray
     source_descriptors: np.ndarray
     placement_losses: np.ndarray  # (2,) target, source transfer losses
+    T_world_canon_source: np.ndarray
 
     def save(self, d: Path) -> None:
         atomic_save_npz(d / "references.npz", **{f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)})
@@ -394,7 +424,8 @@ def compute_references(dem: Demonstration, rec: Reconstruction, source_field: Mi
                        canon_target_points: np.ndarray, cfg: LearnConfig, seed: int) -> References:
     """The demo grasp (retargeted) and its pose descriptor; the placement relation on the
     canonical objects (R-NDF relational transfer)."""
-    from vil_app.mimo.transfer import closest_region_keypoint, transfer_pose
+    from vil_app.grasping.inference import TransferConfig, transfer_object_frame
+    from vil_app.mimo.transfer import ViewEvidence, closest_region_keypoint, transfer_pose
 
     T_world_palm = dem.T_world_palm[dem.t_g]
     ret = retarget_grasp(T_world_palm, rec.source_mesh, hand, cfg.retarget)
@@ -403,17 +434,35 @@ def compute_references(dem: Demonstration, rec: Reconstruction, source_field: Mi
     kp = closest_region_keypoint(rec.source_points_tT, rec.target_points_tT)
     T_kp = make_T(np.eye(3), kp)
     pc = cfg.placement
-    on_t = transfer_pose(target_field, rec.target_points_tT, T_kp, X_p, canon_target_points,
-                         n_starts=pc.n_starts, iters=pc.iters, seed=seed)
-    on_s = transfer_pose(source_field, rec.source_points_tT, T_kp, X_p, canon_source_points,
-                         n_starts=pc.n_starts, iters=pc.iters, seed=seed + 1)
+    T_wcs = np.full((4, 4), np.nan)
+    if pc.method == "frames":
+        tcfg = TransferConfig(object_starts=pc.n_starts, object_iters=pc.iters, seed=seed)
+        # both rest on the table then: the source before the grasp, the target throughout
+        cam, up = dem.T_world_cam[:3, 3], dem.T_world_table[:3, 2]
+        fr_s = transfer_object_frame(source_field, canon_source_points, rec.source_points_tg, tcfg,
+                                     ViewEvidence(dem.source_cloud_tg, cam, up))
+        fr_t = transfer_object_frame(target_field, canon_target_points, rec.target_points_tT,
+                                     dataclasses.replace(tcfg, seed=seed + 1),
+                                     ViewEvidence(dem.target_cloud_tT, cam, up))
+        T_wcs = fr_s.T
+        T_tk = invert_T(fr_t.T) @ T_kp
+        T_sk = invert_T(dem.source_motion @ T_wcs) @ T_kp
+        losses = np.array([fr_t.loss, fr_s.loss])
+    elif pc.method == "keypoint":
+        on_t = transfer_pose(target_field, rec.target_points_tT, T_kp, X_p, canon_target_points,
+                             n_starts=pc.n_starts, iters=pc.iters, seed=seed)
+        on_s = transfer_pose(source_field, rec.source_points_tT, T_kp, X_p, canon_source_points,
+                             n_starts=pc.n_starts, iters=pc.iters, seed=seed + 1)
+        T_tk, T_sk, losses = on_t.T, on_s.T, np.array([on_t.loss, on_s.loss])
+    else:
+        raise VilError(f"unknown placement.method {pc.method!r}; use frames or keypoint", stage="references")
     z_t = target_field.pose_descriptor(target_field.encode(rec.target_points_tT), T_kp[None], X_p)[0]
     z_s = source_field.pose_descriptor(source_field.encode(rec.source_points_tT), T_kp[None], X_p)[0]
     return References(
         T_world_humanpalm=T_world_palm, T_world_robothand=ret.T_obj_robothand, backoff=ret.backoff,
         collision_free=ret.collision_free, grasp_descriptor=z_g, T_world_keypoint=T_kp,
-        T_target_keypoint=on_t.T, T_source_keypoint=on_s.T, T_target_source_goal=on_t.T @ invert_T(on_s.T),
-        target_descriptors=z_t, source_descriptors=z_s, placement_losses=np.array([on_t.loss, on_s.loss]),
+        T_target_keypoint=T_tk, T_source_keypoint=T_sk, T_target_source_goal=T_tk @ invert_T(T_sk),
+        target_descriptors=z_t, source_descriptors=z_s, placement_losses=losses, T_world_canon_source=T_wcs,
     )
 
 
@@ -427,8 +476,10 @@ def fuse_candidates(field: MimoField, canon_points: np.ndarray, canon_mesh: trim
     X = None
     best: dict[int, int] = {}  # candidate index -> position in the fused lists
     for i, (pts, ref) in enumerate(zip(demo_points, refs)):
+        T_reg = (invert_T(ref.T_world_canon_source) @ ref.T_world_robothand
+                 if np.isfinite(ref.T_world_canon_source).all() else None)
         f = discriminate_and_transfer(field, pts, ref.T_world_robothand, canon_points, candidates.poses, hand, checker,
-                                      cfg.discriminate, seed=seed + i)
+                                      cfg.discriminate, seed=seed + i, T_registered=T_reg)
         X = f.query_points if X is None else X
         dists.append(f.candidate_distance)
         losses.append(f.transfer_loss)
@@ -644,8 +695,8 @@ def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out
         lv.log_fusion(rec, cands, fus, hand)
         # ---- 6 grasp trials
         say(f"grasp trials ({len(fus.poses)} grasps, {cfg.workers} workers)")
-        k_gt = fingerprint("grasp_trials", k_fus, trial_cfg, seed)
-        gt = run_stage(Stage("grasp_trials", lambda: _grasp_trials(canon_src, fus.poses, trial_cfg, cfg, seed),
+        k_gt = fingerprint("grasp_trials", k_fus, trial_cfg, cfg.sim.table_clearance, seed)
+        gt = run_stage(Stage("grasp_trials", lambda: _grasp_trials(canon_src, fus.poses, trial_cfg, cfg, seed, hand),
                              lambda x, d: x.save(d), TrialOutcomes.load,
                              lambda x: {"simulated": int(x.tested.sum()), "succeeded": int(x.success.sum()),
                                         **{f"  {k}": v for k, v in x.counts().items() if k != "success"}}),
@@ -696,8 +747,12 @@ def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out
             raise VilError(f"only {len(data)} grasp held through the task and its perturbed re-trials; a GMM needs "
                            "at least 2 (raise discriminate.top_k or sim.max_rearrange)", stage="gmm")
         k_gmm = fingerprint("gmm", k_rob, g, seed)
+        gmm_floor = (g.min_std_position ** 2, np.radians(g.min_std_rotation_deg / 2.0) ** 2)  # quaternion log: half angle
         gm = run_stage(Stage("gmm", lambda: GmmStage(fit_rgmm(data, (g.k_min, min(g.k_max, len(data))), seed,
-                                                              g.n_init, g.max_iter), data, src_idx),
+                                                              g.n_init, g.max_iter, min_variance=gmm_floor,
+                                                              min_points_per_component=g.min_points_per_component,
+                                                              covariance=g.covariance),
+                                                     data, src_idx),
                              lambda x, d: x.save(d), GmmStage.load,
                              lambda x: {"grasps": len(x.poses), "components": x.gmm.n_components}),
                        stages_dir, k_gmm, force, records)
@@ -773,13 +828,29 @@ def _fusion_summary(f: Fusion) -> dict[str, Any]:
     return {"fused": len(f.poses), **{str(a): int(b) for a, b in zip(names, n)}}
 
 
-def _grasp_trials(obj: Any, poses: np.ndarray, trial_cfg: GraspTrialConfig, cfg: LearnConfig, seed: int) -> TrialOutcomes:
+def _grasp_trials(obj: Any, poses: np.ndarray, trial_cfg: GraspTrialConfig, cfg: LearnConfig, seed: int,
+                  hand: HandGeometry) -> TrialOutcomes:
+    """Grasp trials of the fused set; grasps that would drive the hand into the table under the
+    upright canonical object (``sim.table_clearance``) fail as ``table_collision`` unsimulated:
+    the trials float the object, the robot meets it on a table."""
     t0 = time.perf_counter()
-    res: list[GraspTrialResult] = run_grasp_trials(obj, poses, trial_cfg, seed=seed, workers=cfg.workers)
-    success = np.array([r.success for r in res])
+    n = len(poses)
+    from vil_app.grasping.collision import hand_spheres, plane_clearance
+
+    clear = np.ones(n, bool)
+    if cfg.sim.table_clearance is not None:
+        c, r, _ = hand_spheres(hand)
+        clear = plane_clearance(poses, c, r, np.array([0.0, 0.0, 1.0]), 0.0,
+                                trial_cfg.pregrasp_offset) > cfg.sim.table_clearance
+    idx = np.nonzero(clear)[0]
+    res: list[GraspTrialResult] = run_grasp_trials(obj, poses[idx], trial_cfg, seed=seed, workers=cfg.workers,
+                                                   indices=idx)
+    success = np.zeros(n, bool)
+    reason = np.full(n, "table_collision", dtype="U40")
+    for i, r in zip(idx, res):
+        success[i], reason[i] = r.success, r.reason
     traces = record_traces(obj, poses, success, trial_cfg, seed, cfg.sim.record_trials)
-    return TrialOutcomes(success, np.array([r.reason for r in res]), np.ones(len(res), bool),
-                         time.perf_counter() - t0, traces)
+    return TrialOutcomes(success, reason, np.ones(n, bool), time.perf_counter() - t0, traces)
 
 
 def _rearrange_trials(kind: str, source: Any, target: Any, fus: Fusion, gt: TrialOutcomes, G: np.ndarray,
@@ -789,7 +860,8 @@ def _rearrange_trials(kind: str, source: Any, target: Any, fus: Fusion, gt: Tria
     demo-similar, at most ``sim.max_rearrange``."""
     t0 = time.perf_counter()
     ok = np.nonzero(gt.success)[0]
-    prio = np.array([0 if fus.origin[i] == "transferred" else 1 if fus.origin[i] == "perturbed" else 2 for i in ok])
+    prio = np.array([0 if fus.origin[i] in ("registered", "transferred") else 1 if fus.origin[i] == "perturbed" else 2
+                     for i in ok])
     order = ok[np.lexsort((-fus.similarity[ok], prio))][: cfg.sim.max_rearrange]
     out = run_rearrange_trials(kind, source, target, fus.poses[order], G, cfg.sim.rearrange, seed, cfg.workers)
     n = len(fus.poses)

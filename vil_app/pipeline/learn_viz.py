@@ -24,7 +24,7 @@ from vil_app.viz.rgbd import log_axes, log_frames
 SUCCESS = (40, 200, 60)
 FAILURE = (220, 50, 40)
 UNTESTED = (150, 150, 150)
-ORIGIN_COLOURS = {"discriminated": (240, 170, 30), "transferred": (170, 60, 230), "perturbed": (80, 160, 240)}
+ORIGIN_COLOURS = {"discriminated": (240, 170, 30), "transferred": (170, 60, 230), "registered": (40, 200, 120), "perturbed": (80, 160, 240)}
 _STAGE_IDS = {"demo": 0, "mimo": 1, "references": 2, "candidates": 3, "fusion": 4, "grasp_trials": 5,
               "rearrange_trials": 6, "gmm": 7, "summary": 8}
 

@@ -303,14 +303,18 @@ def run_grasp_trials(
     cfg: GraspTrialConfig = GraspTrialConfig(),
     seed: int = 0,
     workers: int = 2,
+    indices: np.ndarray | None = None,
 ) -> list[GraspTrialResult]:
     """Trials of many hand poses ``(N, 4, 4)`` on one object, in ``workers`` spawned processes
     (each loads the object and its collision geometry once, then builds a fresh ~15 ms scene per
     trial, see ``GraspTrialWorld``). Results are in input order and
-    do not depend on ``workers``. Callers' entry points need an ``if __name__ == "__main__":``
-    guard (spawned workers and CoACD re-import the main module)."""
+    do not depend on ``workers``. Trial ``i`` is seeded by ``trial_seed(seed, indices[i])``
+    (default ``indices[i] = i``), so a subset of a batch repeats the batch's trials. Callers'
+    entry points need an ``if __name__ == "__main__":`` guard (spawned workers and CoACD
+    re-import the main module)."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
-    jobs = [(i, poses[i], trial_seed(seed, i)) for i in range(len(poses))]
+    ids = np.arange(len(poses)) if indices is None else np.asarray(indices)
+    jobs = [(i, poses[i], trial_seed(seed, int(ids[i]))) for i in range(len(poses))]
     if workers <= 1 or len(jobs) <= 1:
         world = GraspTrialWorld(obj, cfg)
         return [world.run(T, s) for _, T, s in jobs]
