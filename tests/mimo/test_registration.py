@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from vil_app.geometry.se3 import apply_T, make_T, rotation_angle_deg
 from vil_app.mimo.dataset import render_partial_cloud
 from vil_app.mimo.transfer import (RegistrationConfig, TransferResult, ViewEvidence, free_space_violation,
-                                  register_starts, snap_up_axis)
+                                  register_starts, rest_on_plane, snap_up_axis)
 from vil_app.objects import get_category
 
 VIEW = np.array([-0.6, -0.5, 0.7])  # from the mug towards the camera
@@ -78,3 +78,15 @@ def test_snap_up_axis_levels_a_small_tilt_only(view) -> None:
     assert np.isclose(snap_up_axis(flipped, c_ref, up, 20.0)[2, 2], -1.0)  # upside down stays upside down, levelled
     lying = _about_centre(Rotation.from_euler("x", 60, degrees=True).as_matrix(), centre) @ T
     assert np.array_equal(snap_up_axis(lying, c_ref, up, 20.0), lying)
+
+
+def test_rest_on_plane_puts_a_tilted_floating_estimate_on_the_table(view) -> None:
+    mug, T, _, _, ref, centre = view
+    base = T[2, 3] + mug.mesh.bounds[0, 2]
+    plane = np.array([0.0, 0.0, 1.0, -base])  # z = base
+    est = make_T(t=[0.0, 0.0, 0.015]) @ _about_centre(Rotation.from_euler("y", 8, degrees=True).as_matrix(), centre) @ T
+    out = rest_on_plane(est, ref, plane, 20.0)
+    assert np.isclose(out[2, 2], 1.0)
+    assert abs(float(apply_T(out, ref)[:, 2].min()) - base) < 1e-9
+    lying = _about_centre(Rotation.from_euler("y", 80, degrees=True).as_matrix(), centre) @ T
+    assert np.array_equal(rest_on_plane(lying, ref, plane, 20.0), lying)  # not resting upright: unchanged

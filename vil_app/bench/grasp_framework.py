@@ -68,9 +68,10 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 50) -> dict[str, An
                                   for k in (rep.trials[0].timings if rep.trials else {})},
                 "wall_seconds": time.perf_counter() - t0,
             }
-        ok = [v for v in per_task.values() if "G" in v]
-        per_task["mean"] = {"G": float(np.mean([v["G"] for v in ok])) if ok else None,
-                            "R": float(np.mean([v["R"] for v in ok])) if ok else None}
+        # a task whose skill could not be learned (or run) counts as 0 / 0 in the mean
+        vals = list(per_task.values())
+        per_task["mean"] = {"G": float(np.mean([v.get("G", 0.0) for v in vals])) if vals else None,
+                            "R": float(np.mean([v.get("R", 0.0) for v in vals])) if vals else None}
         results["settings"][name] = per_task
 
     table = Table(title=f"Grasp framework T7-T10: {n} trial(s) per task, test split, single demo, single view")
@@ -97,7 +98,7 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 50) -> dict[str, An
             if isinstance(v, dict) and v.get("failure_reasons"):
                 console.print(f"{name} / {task}: failures {v['failure_reasons']}")
             if isinstance(v, dict) and "error" in v:
-                console.print(f"{name} / {task}: not run: {v['error']}")
+                console.print(f"{name} / {task}: not run (0 / 0 in the mean): {v['error']}")
     return results
 
 

@@ -142,11 +142,12 @@ def transfer_pose(field: MimoField, ref_points: np.ndarray, T_ref: np.ndarray, q
 class ViewEvidence:
     """What one view says about an object besides its completed cloud: the observed (partial)
     ``points``, the ``camera_centre`` they were seen from (free space along the rays), and the
-    upward ``support_normal`` of the table it rests on, if it rests on one."""
+    ``support_plane`` ``(nx, ny, nz, d)`` (``n . p + d = 0``, ``n`` up) of the table it rests on,
+    if it rests on one."""
 
     points: np.ndarray
     camera_centre: np.ndarray | None = None
-    support_normal: np.ndarray | None = None
+    support_plane: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -167,10 +168,13 @@ class RegistrationConfig:
     free_space_margin: float = 0.005  # m: a point this much in front of the observed surface is a violation
     free_space_angle: float = 0.01  # rad: rays within this angle count as the same ray
     snap_deg: float = 20.0
-    """With a support normal: a registered up axis (z) within this angle of it (or of its
-    opposite) is turned onto it. An object resting on a table in one of these categories' stable
-    poses stands exactly upright (or upside down); the registration's residual tilt (measured:
-    7-15 deg on the bundled place demos) would tilt the demonstrated placement."""
+    """With a support plane: a registered up axis (z) within this angle of its normal (or of the
+    opposite) is turned onto it, and the placed reference is moved along the normal until its
+    lowest point is on the plane. An object resting on a table in one of these categories' stable
+    poses stands exactly upright (or upside down) on it; the registration's residual tilt
+    (measured: 7-15 deg on the bundled place demos) and its height offset (ICP centres the
+    canonical object on an instance of another size: 12-21 mm) would both carry into the
+    demonstrated placement."""
 
 
 def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
@@ -260,10 +264,23 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         losses = np.concatenate([losses, np.repeat(losses[bases], len(turns))])
     best = int(np.argmin(score))
     T_best = Ts[best]
-    if evidence is not None and evidence.support_normal is not None:
-        T_best = snap_up_axis(T_best, ref.mean(axis=0), np.asarray(evidence.support_normal, np.float64), cfg.snap_deg)
+    if evidence is not None and evidence.support_plane is not None:
+        T_best = rest_on_plane(T_best, ref, np.asarray(evidence.support_plane, np.float64), cfg.snap_deg)
     return TransferResult(T_best, float(losses[best]), Ts, losses, result.iters,
                           result.seconds + time.perf_counter() - t0, float(fits[best]))
+
+
+def rest_on_plane(T: np.ndarray, ref_points: np.ndarray, plane: np.ndarray, max_deg: float) -> np.ndarray:
+    """``snap_up_axis`` onto the plane's normal; if it snapped, then moved along the normal so that
+    the placed ``ref_points`` touch the plane from above."""
+    n = plane[:3] / np.linalg.norm(plane[:3])
+    S = snap_up_axis(T, ref_points.mean(axis=0), n, max_deg)
+    if abs(abs(S[:3, 2] @ n) - 1.0) > 1e-9:
+        return S
+    low = float(np.min((ref_points @ S[:3, :3].T + S[:3, 3]) @ n + plane[3] / np.linalg.norm(plane[:3])))
+    S = S.copy()
+    S[:3, 3] -= low * n
+    return S
 
 
 def snap_up_axis(T: np.ndarray, centre: np.ndarray, normal: np.ndarray, max_deg: float) -> np.ndarray:

@@ -74,9 +74,11 @@ class ExecuteConfig:
     transport_seconds: float = 4.0
     object_transfer_iters: int = 50
     object_transfer_starts: int = 10
-    grasp_transfer_iters: int = 40
-    """Per-grasp descriptor refinement after the object frame (0: grasps ride on the frame)."""
-    placement_transfer_iters: int = 100
+    grasp_transfer_iters: int = 0
+    """Per-grasp descriptor refinement after the object frame (0: grasps ride on the registered
+    frame; the descriptors' azimuth errors of 30-110 deg on one-view reconstructions, measured in
+    docs/method.md, make the refinement move good grasps off their part)."""
+    placement_transfer_iters: int = 0
     """Descriptor refinement of the placement keypoint frames (0: the demonstrated relation of
     the two registered object frames)."""
     register_frames: bool = True
@@ -337,7 +339,8 @@ class Executor:
                               seed=int(rng.integers(1 << 31)),
                               registration=RegistrationConfig(enabled=cfg.register_frames))
         G = skill.sample_grasps(cfg.grasp_samples, rng)
-        src_view = ViewEvidence(src_partial, T_wc[:3, 3], obs.table.normal)
+        table_plane = np.append(obs.table.normal, obs.table.offset)
+        src_view = ViewEvidence(src_partial, T_wc[:3, 3], table_plane)
         tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, src_cloud, tcfg,
                              src_view)
         T_cands = tg.T_world_hand
@@ -385,7 +388,7 @@ class Executor:
             log_axes(self.rec, "grasping/chosen", T_grasp, 0.08)
 
         tgt_frame = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg,
-                                          ViewEvidence(tgt_partial, T_wc[:3, 3], obs.table.normal))
+                                          ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane))
         plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
                               tg.T_world_canon, tgt_frame.T, tcfg)
         T_goal = plan.T_move @ T_grasp

@@ -438,12 +438,13 @@ def compute_references(dem: Demonstration, rec: Reconstruction, source_field: Mi
     if pc.method == "frames":
         tcfg = TransferConfig(object_starts=pc.n_starts, object_iters=pc.iters, seed=seed)
         # both rest on the table then: the source before the grasp, the target throughout
-        cam, up = dem.T_world_cam[:3, 3], dem.T_world_table[:3, 2]
+        cam, n = dem.T_world_cam[:3, 3], dem.T_world_table[:3, 2]
+        table = np.append(n, -n @ dem.T_world_table[:3, 3])
         fr_s = transfer_object_frame(source_field, canon_source_points, rec.source_points_tg, tcfg,
-                                     ViewEvidence(dem.source_cloud_tg, cam, up))
+                                     ViewEvidence(dem.source_cloud_tg, cam, table))
         fr_t = transfer_object_frame(target_field, canon_target_points, rec.target_points_tT,
                                      dataclasses.replace(tcfg, seed=seed + 1),
-                                     ViewEvidence(dem.target_cloud_tT, cam, up))
+                                     ViewEvidence(dem.target_cloud_tT, cam, table))
         T_wcs = fr_s.T
         T_tk = invert_T(fr_t.T) @ T_kp
         T_sk = invert_T(dem.source_motion @ T_wcs) @ T_kp
