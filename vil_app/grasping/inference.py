@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from vil_app.geometry.se3 import invert_T
+from vil_app.grasping.discriminate import descriptor_distances
 from vil_app.mimo.field import Latent, MimoField
 from vil_app.mimo.transfer import (RegistrationConfig, TransferResult, ViewEvidence, optimise_pose, register_starts,
                                   transfer_pose)
@@ -71,10 +72,9 @@ def transfer_object_frame(
     if not cfg.registration.enabled:
         return res
     reg = register_starts(res, canonical_cloud, observed_cloud, evidence, cfg.registration)
-    lat_c, lat_o = field.encode(canonical_cloud), field.encode(observed_cloud)
-    ref = field.pose_descriptor(lat_c, np.eye(4)[None], X)[0]
-    loss = float(np.abs(field.pose_descriptor(lat_o, reg.T[None], X)[0] - ref).sum(-1).mean())
-    return dataclasses.replace(reg, loss=loss)
+    ref = field.pose_descriptor(field.encode(canonical_cloud), np.eye(4)[None], X)[0]
+    loss = descriptor_distances(field, field.encode(observed_cloud), ref, reg.T[None], X)[0]
+    return dataclasses.replace(reg, loss=float(loss))
 
 
 def refine_by_descriptors(
@@ -157,8 +157,7 @@ def plan_placement(
     ):
         lat = field.encode(cloud)
         if cfg.placement_iters <= 0:
-            loss = np.abs(field.pose_descriptor(lat, T_init[None], X)[0] - np.asarray(desc)).sum(-1).mean()
-            out.append((T_init, float(loss)))
+            out.append((T_init, float(descriptor_distances(field, lat, desc, T_init[None], X)[0])))
             continue
         d = torch.as_tensor(np.asarray(desc), dtype=torch.float32)
         with torch.enable_grad():

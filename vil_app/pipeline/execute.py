@@ -52,22 +52,22 @@ class ExecuteConfig:
     max_backoff: float = 0.03
     """Grasps are backed off along their approach axis until free of the reconstruction (m, at most)."""
     min_closing_points: int = 40
+    """Reconstruction points (of 4000) between the fingers for a grasp to count as feasible."""
     table_clearance: float = 0.01
     """Least height (m) of the open hand above the table at the grasp and pre-grasp poses."""
-    """Reconstruction points (of 4000) between the fingers for a grasp to count as feasible."""
     pregrasp_offset: float = 0.10
     lift_height: float = 0.08
     """After closing, the hand lifts the source straight up this far (m) before the task motion,
     so that the grasp check does not depend on the shape of the demonstrated motion."""
     lift_seconds: float = 0.8
     straight_line_steps: int = 5
+    """Cartesian waypoints of the final approach (pre-grasp -> grasp) and of the lift."""
     hover_height: float = 0.15
+    """The approach reaches this far (m) above the pre-grasp pose, then descends to it in a line."""
     approach_waypoints: int = 12
     approach_seconds: float = 3.0
-    """The approach reaches this far (m) above the pre-grasp pose, then descends to it in a line."""
     approach_push_tolerance: float = 0.01
     """The source pushed farther than this (m) by the approach: the trial fails as collision_at_approach."""
-    """Cartesian waypoints of the final approach (pre-grasp -> grasp) and of the lift."""
     lift_check_height: float = 0.05
     """Grasp success: the source rose at least this much above its start and moves with the hand."""
     vmp_waypoints: int = 14

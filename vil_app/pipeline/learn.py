@@ -257,7 +257,7 @@ class References:
 @dataclass(frozen=True, eq=False)
 class Fusion:
     """The fused candidate set of all demos on the canonical source: ``poses`` (N, 4, 4)
-    ``T_canon_hand``, ``origin`` per pose ('discriminated' / 'transferred' / 'perturbed'),
+    ``T_canon_hand``, ``origin`` per pose ('discriminated' / 'transferred' / 'registered' / 'perturbed'),
     ``demo`` index, ``similarity`` (negative mean L1 descriptor distance to that demo's grasp,
     higher = more similar); ``candidate_distance`` (D, M): every candidate's distance to each
     demo grasp; ``query_points`` (Q, 3) the hand-frame queries X_h; ``transfer_losses`` (D,)."""
