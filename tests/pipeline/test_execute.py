@@ -51,6 +51,8 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     assert "/execute/head_camera/rgb" in ents and "/execute/head_camera/depth" in ents
     assert any(e.startswith("/execute/world/robot/") for e in ents)
     assert "/execute/world/objects/source" in ents
+    if t.reason != "segmentation_failed":  # the registered source frame and the feasibility check
+        assert {"/grasping/source_frame", "/grasping/feasible", "/grasping/infeasible"} <= set(ents)
 
 
 @pytest.mark.slow

@@ -105,6 +105,7 @@ def test_recording_has_every_stage(first: LearnResult) -> None:
     paths = read_entity_paths(first.rrd_path)
     need = ["/demo/camera/rgb", "/demo/camera/masks", "/demo/hand", "/demo/objects/source/cloud",
             "/mimo/demo_0/source_mesh", "/mimo/demo_0/target_mesh", "/mimo/demo_0/grasp/robot_hand",
+            "/mimo/demo_0/registered_source/mesh",
             "/grasping/candidates/similarity", "/grasping/fused/centres", "/sim/grasp_trials/outcomes",
             "/grasping/gmm/samples", "/summary"]
     for p in need:

@@ -347,6 +347,13 @@ class Executor:
         lap("grasp_transfer")
         T_cands, feasible = self._feasible(src_mesh, T_cands, obs.table)
         report.metrics["feasible_grasps"] = int(feasible.sum())
+        if self.rec is not None:
+            from vil_app.viz.rgbd import log_axes
+
+            log_axes(self.rec, "grasping/source_frame", tg.T_world_canon, 0.1)
+            self.rec.log("grasping/feasible", _rr().Points3D(T_cands[feasible, :3, 3], colors=[[60, 200, 90]], radii=0.004))
+            self.rec.log("grasping/infeasible", _rr().Points3D(T_cands[~feasible, :3, 3], colors=[[220, 60, 60]],
+                                                               radii=0.004))
         lap("feasibility")
         lat_src = self.source_field.encode(src_cloud)
         p = self._score(lat_src, T_cands)

@@ -83,6 +83,10 @@ def log_references(rec: rr.RecordingStream, ref: Any, r: Any, index: int, canon_
     log_axes(rec, f"{base}/grasp/human_palm", ref.T_world_humanpalm, length=0.04, static=True)
     log_axes(rec, f"{base}/grasp/robot_hand", ref.T_world_robothand, length=0.07, static=True)
     log_points(rec, f"{base}/keypoint", ref.T_world_keypoint[:3, 3][None], (250, 250, 0), radii=0.008, static=True)
+    if np.isfinite(ref.T_world_canon_source).all():  # the canonical source registered on the demo's at t_g
+        T = ref.T_world_canon_source
+        rec.log(f"{base}/registered_source", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+        log_mesh(rec, f"{base}/registered_source/mesh", canon_src.mesh, (120, 220, 160))
     # the demonstrated relation transferred to the canonical objects
     log_mesh(rec, "mimo/canonical_relation/target", canon_tgt.mesh, (70, 140, 230))
     rec.log("mimo/canonical_relation/source", rr.Transform3D(translation=ref.T_target_source_goal[:3, 3],
