@@ -13,6 +13,7 @@ their own hand-query pose descriptors (one start each, one batched forward per i
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -166,3 +167,28 @@ def plan_placement(
         out.append((T[0], float(loss[0])))
     (T_kt, lt), (T_ks, ls) = out
     return PlacementPlan(T_kt @ invert_T(T_ks), T_kt, T_ks, (lt, ls))
+
+
+def symmetric_yaws(points: np.ndarray, T_world_frame: np.ndarray, yaws_deg: Sequence[float],
+                   tolerance: float = 1.5, seed: int = 0) -> list[float]:
+    """The yaws (deg) about the frame's z axis under which the object's surface ``points`` (world)
+    map onto themselves: rotating a bowl about its axis leaves a placement relation to it as
+    valid as the one found, so an unreachable goal may be turned. Judged by the mean
+    nearest-neighbour distance of one half of the points, rotated, to the other half, against
+    that distance unrotated (the sampling spacing) times ``tolerance``."""
+    from scipy.spatial import cKDTree
+
+    from vil_app.geometry.se3 import rotvec_to_matrix
+
+    pts = np.asarray(points, dtype=np.float64)
+    idx = np.random.default_rng(seed).permutation(len(pts))
+    a, b = pts[idx[::2]], pts[idx[1::2]]
+    tree = cKDTree(b)
+    base = float(tree.query(a)[0].mean())
+    c, axis = T_world_frame[:3, 3], T_world_frame[:3, 2]
+    out = []
+    for yaw in yaws_deg:
+        R = rotvec_to_matrix(np.radians(yaw) * axis)
+        if float(tree.query((a - c) @ R.T + c)[0].mean()) <= tolerance * base:
+            out.append(float(yaw))
+    return out

@@ -167,6 +167,10 @@ class RegistrationConfig:
     """m of Chamfer distance that a pose placing all of the reference in seen-through space costs."""
     free_space_margin: float = 0.005  # m: a point this much in front of the observed surface is a violation
     free_space_angle: float = 0.01  # rad: rays within this angle count as the same ray
+    upright_sweep: bool = True
+    """With a support plane, the sweep also starts from each base turned upright (or upside down)
+    onto the plane's normal, whatever its tilt: on one-view bowls the best registered start lay
+    24-75 deg tilted (beyond ``snap_deg``) in 2 of 3 execute trials looked at."""
     snap_deg: float = 20.0
     """With a support plane: a registered up axis (z) within this angle of its normal (or of the
     opposite) is turned onto it, and the placed reference is moved along the normal until its
@@ -258,10 +262,16 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         # T @ C @ Rz @ inv(C): the placed reference turned about its own z axis through its centre
         C, Ci = make_T(t=centre), make_T(t=-centre)
         bases = np.argsort(score)[: cfg.azimuth_bases]
-        swept = np.stack([Ts[b] @ C @ Rz @ Ci for b in bases for Rz in turns])
+        base_T = [Ts[b] for b in bases]
+        base_loss = list(losses[bases])
+        if cfg.upright_sweep and evidence is not None and evidence.support_plane is not None:
+            n = np.asarray(evidence.support_plane[:3], np.float64)
+            base_T += [snap_up_axis(Ts[b], centre, n, 180.0) for b in bases]
+            base_loss += list(losses[bases])
+        swept = np.stack([T0 @ C @ Rz @ Ci for T0 in base_T for Rz in turns + [np.eye(4)]])
         Ts2, fits2, score2 = refine(swept)
         Ts, fits, score = np.concatenate([Ts, Ts2]), np.concatenate([fits, fits2]), np.concatenate([score, score2])
-        losses = np.concatenate([losses, np.repeat(losses[bases], len(turns))])
+        losses = np.concatenate([losses, np.repeat(base_loss, len(turns) + 1)])
     best = int(np.argmin(score))
     T_best = Ts[best]
     if evidence is not None and evidence.support_plane is not None:

@@ -104,3 +104,76 @@ def segment_tabletop(
         m[obj_idx[sel]] = True
         masks.append(m.reshape(h, w))
     return SingleViewObservation(table, tuple(clouds), tuple(masks), int(robot.sum()))
+
+
+@dataclass(frozen=True)
+class HeldObjectConfig:
+    """Re-locating an object held in the robot's hand in one view."""
+
+    self_filter_margin_m: float = 0.015
+    search_radius_m: float = 0.05
+    """Points within this distance of the predicted object surface are candidates."""
+    exclude_margin_m: float = 0.01
+    """Points this close to another known object (the target) are not the held one."""
+    icp_max_dist_m: float = 0.03
+    icp_fine_dist_m: float = 0.01
+    icp_iterations: int = 40
+    min_points: int = 40
+
+
+@dataclass(frozen=True)
+class HeldObjectEstimate:
+    """``T_correction``: the world motion that takes the predicted object pose to the observed one
+    (identity = the object sits in the hand as planned); ``n_points`` observed points used;
+    ``fitness`` share of them matched by the model within ``icp_fine_dist_m``."""
+
+    T_correction: np.ndarray
+    n_points: int
+    fitness: float
+    rmse: float
+
+
+def locate_held_object(
+    depth_m: np.ndarray,
+    K: Intrinsics,
+    T_world_cam: np.ndarray,
+    model_points: np.ndarray,
+    robot_meshes: list[trimesh.Trimesh],
+    exclude_points: np.ndarray | None = None,
+    cfg: HeldObjectConfig = HeldObjectConfig(),
+) -> HeldObjectEstimate | None:
+    """Where the held object really is: the view's points off the robot (self-filter with its
+    link meshes at the measured joints), near the predicted surface ``model_points`` (world) and
+    away from ``exclude_points``, registered to the prediction by ICP (Open3D, observed onto
+    model, so that only the visible part counts). ``None`` when too little of it is visible."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    flat = pointmap_world(depth_m, K, T_world_cam).reshape(-1, 3)
+    pts = flat[np.isfinite(flat).all(axis=1)]
+    model = np.asarray(model_points, dtype=np.float64)
+    near = cKDTree(model).query(pts, distance_upper_bound=cfg.search_radius_m)[0] < cfg.search_radius_m
+    pts = pts[near]
+    if exclude_points is not None and len(exclude_points) and len(pts):
+        pts = pts[cKDTree(exclude_points).query(pts)[0] > cfg.exclude_margin_m]
+    if len(pts):
+        pts = pts[~_self_filter(pts, robot_meshes, cfg.self_filter_margin_m)]
+    if len(pts) < cfg.min_points:
+        return None
+    reg = o3d.pipelines.registration
+    obs = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    mod = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model))
+    # only the side of the prediction the camera can see: the back and inner walls would pull
+    # the visible surface onto them (hidden point removal, Katz et al. 2007)
+    cam = T_world_cam[:3, 3]
+    diameter = float(np.linalg.norm(model.max(axis=0) - model.min(axis=0)))
+    _, visible = mod.hidden_point_removal(cam, 100.0 * max(diameter, float(np.linalg.norm(model.mean(axis=0) - cam))))
+    if len(visible) >= cfg.min_points:
+        mod = mod.select_by_index(visible)
+    crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
+    est = reg.TransformationEstimationPointToPoint()
+    r = reg.registration_icp(obs, mod, cfg.icp_max_dist_m, np.eye(4), est, crit)
+    r = reg.registration_icp(obs, mod, cfg.icp_fine_dist_m, r.transformation, est, crit)
+    # ICP moved the observation onto the prediction; the object moved the other way
+    T = np.linalg.inv(np.asarray(r.transformation))
+    return HeldObjectEstimate(T, len(pts), float(r.fitness), float(r.inlier_rmse))

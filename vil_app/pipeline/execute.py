@@ -25,6 +25,7 @@ from vil_app.config import save_config
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T, rotation_angle_deg
 from vil_app.io import atomic_write_text
+from vil_app.motion.approach import ApproachConfig
 from vil_app.rendering.noise import DepthNoise, apply_depth_noise
 
 
@@ -55,22 +56,34 @@ class ExecuteConfig:
     """Reconstruction points (of 4000) between the fingers for a grasp to count as feasible."""
     table_clearance: float = 0.01
     """Least height (m) of the open hand above the table at the grasp and pre-grasp poses."""
-    pregrasp_offset: float = 0.10
+    approach: ApproachConfig = field(default_factory=ApproachConfig)
+    """The approach path: pre-grasp offset, hover / stand-off entries, clearances (motion.approach)."""
     lift_height: float = 0.08
     """After closing, the hand lifts the source straight up this far (m) before the task motion,
     so that the grasp check does not depend on the shape of the demonstrated motion."""
     lift_seconds: float = 0.8
     straight_line_steps: int = 5
     """Cartesian waypoints of the final approach (pre-grasp -> grasp) and of the lift."""
-    hover_height: float = 0.15
-    """The approach reaches this far (m) above the pre-grasp pose, then descends to it in a line."""
     approach_waypoints: int = 12
+    """Poses of the movement primitive's approach to the hover pose (when that path is free)."""
     approach_seconds: float = 3.0
     approach_push_tolerance: float = 0.01
     """The source pushed farther than this (m) by the approach: the trial fails as collision_at_approach."""
     lift_check_height: float = 0.05
     """Grasp success: the source rose at least this much above its start and moves with the hand."""
     vmp_waypoints: int = 14
+    check_height: float = 0.06
+    """The transport ends this far (m) above the goal; from there a straight line to the goal."""
+    locate_in_hand: bool = True
+    """Above the goal, look at the held source and correct the goal for how it sits in the hand."""
+    look_seconds: float = 0.4
+    max_in_hand_shift: float = 0.06
+    """A located shift larger than this (m), or a turn beyond ``max_in_hand_turn_deg``, is not trusted."""
+    max_in_hand_turn_deg: float = 45.0
+    final_seconds: float = 1.0
+    goal_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
+    """Turns of the placement goal about the target's axis tried, in order, when the goal is
+    unreachable (only those under which the target's reconstruction is symmetric)."""
     transport_seconds: float = 4.0
     object_transfer_iters: int = 50
     object_transfer_starts: int = 10
@@ -204,10 +217,10 @@ class Executor:
             self.demo_scene = demo_trial_scene(Path(skill_dir))
 
     # ------------------------------------------------------------------ stages
-    def _observe(self, sim: Any, rng: np.random.Generator) -> tuple[Any, Any, np.ndarray]:
-        """Head camera RGB-D (with the depth noise model) -> table + two object clouds."""
-        from vil_app.perception.single_view import segment_tabletop
-        from vil_app.rendering.raycast import RGBDFrame, render_rgbd
+    def _head_view(self, sim: Any, rng: np.random.Generator) -> tuple[Any, np.ndarray, Any, np.ndarray, list]:
+        """The head camera's frame, its depth (noisy if ``camera_noise``), intrinsics, pose and
+        the robot's link meshes at the measured joints (for the self-filter)."""
+        from vil_app.rendering.raycast import render_rgbd
 
         K = sim.robot.camera.intrinsics
         T_wc = sim.T_world_camera()
@@ -217,6 +230,51 @@ class Executor:
         if self.cfg.camera_noise:
             depth = apply_depth_noise(frame.depth, frame.normals, K, DepthNoise(), rng)
         robot_meshes = [o.mesh.copy().apply_transform(o.T_world_obj) for o in scene_objects if o.name.startswith("robot/")]
+        return frame, depth, K, T_wc, robot_meshes
+
+    def _correct_goal(self, sim: Any, rng: np.random.Generator, T_goal: np.ndarray, T_grasp: np.ndarray,
+                      src_cloud: np.ndarray, tgt_cloud: np.ndarray, report: TrialReport) -> np.ndarray:
+        """Look at the held source, locate it (the grasp may have shifted it in the hand) and
+        return the hand goal that brings it, as it is held now, to its planned goal."""
+        from vil_app.perception.single_view import locate_held_object
+
+        cfg = self.cfg
+        T_hand = sim.link_pose(f"{self.side}_palm")
+        D0 = T_hand @ invert_T(T_grasp)  # the source's motion if it sat in the hand as planned
+        model = src_cloud @ D0[:3, :3].T + D0[:3, 3]
+        sim.look_at(model.mean(axis=0))
+        sim.settle(cfg.look_seconds)
+        T_hand = sim.link_pose(f"{self.side}_palm")
+        D0 = T_hand @ invert_T(T_grasp)
+        model = src_cloud @ D0[:3, :3].T + D0[:3, 3]
+        _, depth, K, T_wc, robot_meshes = self._head_view(sim, rng)
+        est = locate_held_object(depth, K, T_wc, model, robot_meshes, tgt_cloud)
+        if est is None:
+            report.metrics["in_hand"] = "not_visible"
+            return T_goal
+        centre = model.mean(axis=0)
+        shift = float(np.linalg.norm(est.T_correction[:3, :3] @ centre + est.T_correction[:3, 3] - centre))
+        turn = float(rotation_angle_deg(est.T_correction[:3, :3], np.eye(3)))
+        report.metrics.update({"in_hand_shift_m": shift, "in_hand_turn_deg": turn, "in_hand_fitness": est.fitness})
+        if shift > cfg.max_in_hand_shift or turn > cfg.max_in_hand_turn_deg or est.fitness < 0.5:
+            report.metrics["in_hand"] = "implausible"
+            return T_goal
+        D = est.T_correction @ D0
+        T_new = T_goal @ invert_T(T_grasp) @ invert_T(D) @ T_hand
+        try:
+            sim.plan_hand_poses(self.side, [T_new])
+        except VilError:
+            report.metrics["in_hand"] = "corrected_goal_unreachable"
+            return T_goal
+        report.metrics["in_hand"] = "corrected"
+        return T_new
+
+    def _observe(self, sim: Any, rng: np.random.Generator) -> tuple[Any, Any, np.ndarray]:
+        """Head camera RGB-D (with the depth noise model) -> table + two object clouds."""
+        from vil_app.perception.single_view import segment_tabletop
+        from vil_app.rendering.raycast import RGBDFrame
+
+        frame, depth, K, T_wc, robot_meshes = self._head_view(sim, rng)
         obs = segment_tabletop(depth, K, T_wc, robot_meshes=robot_meshes, n_objects=2)
         if self.rec is not None:
             from vil_app.viz.rgbd import log_rgbd
@@ -254,9 +312,9 @@ class Executor:
         cfg = self.cfg
         checker = HandCollisionChecker(mesh, self.hand)
         T = back_off(T_world_hand, checker, 0.001, cfg.max_backoff)
-        ok = ~checker.approach_collides(T, cfg.pregrasp_offset)
+        ok = ~checker.approach_collides(T, cfg.approach.pregrasp_offset)
         ok &= checker.closing_counts(T) >= cfg.min_closing_points
-        h = plane_clearance(T, checker.centres, checker.radii, table.normal, table.offset, cfg.pregrasp_offset)
+        h = plane_clearance(T, checker.centres, checker.radii, table.normal, table.offset, cfg.approach.pregrasp_offset)
         return T, ok & (h > cfg.table_clearance)
 
     def _score(self, latent: Any, T_world_hand: np.ndarray) -> np.ndarray:
@@ -372,19 +430,38 @@ class Executor:
 
             log_frames(self.rec, "grasping/candidates", T_cands)
 
-        T_grasp = None
+        # Approach paths: the primitive to the hover pose where free, else over the objects
+        from vil_app.grasping.collision import hand_spheres
+        from vil_app.motion.approach import HandPathChecker, hover_pose, plan_approach
+
+        off, inv_off = self.T_palm_hand, invert_T(self.T_palm_hand)
+        T_now = sim.link_pose(f"{self.side}_palm")
+        gp = float(np.clip(skill.grasp_phase, 0.05, 0.95))
+        vmp = skill.primitive
+        centres, radii, _ = hand_spheres(self.hand)
+        obstacles = HandPathChecker(centres, radii, np.vstack([src_cloud, tgt_cloud]), cfg.approach)
+        xs_a = np.linspace(1.0, gp, cfg.approach_waypoints + 1)[1:]
+        T_grasp, path = None, None
+        n_blocked = 0
         for k in order:
             T = T_cands[k]
-            T_pre = T @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
+            T_hover = hover_pose(T, cfg.approach)
+            primitive = [P @ off for P in vmp.adapt(start=T_now @ inv_off,
+                                                    via_points=[ViaPoint(gp, T_hover @ inv_off)]).rollout(xs_a)]
+            path = plan_approach(T_now, T, primitive[:-1], obstacles, cfg.approach)
+            if path is None:
+                n_blocked += 1
+                continue
             try:
-                sim.plan_hand_poses(self.side, [make_T(t=[0.0, 0.0, cfg.hover_height]) @ T_pre, T_pre, T,
-                                                make_T(t=[0.0, 0.0, cfg.lift_height]) @ T])
+                sim.plan_hand_poses(self.side, path.transit + [path.T_pre, T, make_T(t=[0.0, 0.0, cfg.lift_height]) @ T])
             except VilError:
                 continue
             T_grasp = T
             report.metrics["grasp_score"] = float(p[k]) if np.isfinite(p[k]) else None
             report.metrics["grasp_descriptor_loss"] = float(tg.losses[k])
+            report.metrics["approach"] = f"{path.kind}/{path.entry}"
             break
+        report.metrics["grasps_without_free_approach"] = n_blocked
         lap("reachability")
         if T_grasp is None:
             report.reason = "unreachable"
@@ -398,25 +475,38 @@ class Executor:
                                           ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane))
         plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
                               tg.T_world_canon, tgt_frame.T, tcfg)
-        T_goal = plan.T_move @ T_grasp
         lap("placement")
 
-        # Hand trajectory: the demo's palm primitive, adapted, mapped to the robot hand frame.
-        off, inv_off = self.T_palm_hand, invert_T(self.T_palm_hand)
-        T_now = sim.link_pose(f"{self.side}_palm")
-        T_pre = T_grasp @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
-        gp = float(np.clip(skill.grasp_phase, 0.05, 0.95))
-        vmp = skill.primitive
-        # the primitive brings the hand above the pre-grasp pose; from there it descends in a straight
-        # line (measured: the primitive's own path to the pre-grasp pushed the mug 9-22 cm in 3 of 6 trials)
-        T_hover = make_T(t=[0.0, 0.0, cfg.hover_height]) @ T_pre
-        approach_vmp = vmp.adapt(start=T_now @ inv_off, via_points=[ViaPoint(gp, T_hover @ inv_off)])
-        xs_a = np.linspace(1.0, gp, cfg.approach_waypoints + 1)[1:]
-        approach = [T @ off for T in approach_vmp.rollout(xs_a)] + _line(T_hover, T_pre, cfg.straight_line_steps)
+        # Hand trajectory: the approach planned above, then the demo's palm primitive adapted to
+        # the lift (via-point) and the placement goal, mapped to the robot hand frame.
+        assert path is not None
+        n = cfg.straight_line_steps
+        T_pre = path.T_pre
+        approach = path.transit + _line(path.T_entry, T_pre, n)
         T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T_grasp
-        transport_vmp = vmp.adapt(goal=T_goal @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
         xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
-        transport = [T @ off for T in transport_vmp.rollout(xs_t)]
+        # an unreachable goal is turned about the target's axis where the target is symmetric
+        # under that turn (a bowl: any yaw; a box: 180 deg)
+        from vil_app.geometry.se3 import rotvec_to_matrix
+        from vil_app.grasping.inference import symmetric_yaws
+
+        yaws = [0.0] + symmetric_yaws(tgt_cloud, tgt_frame.T, cfg.goal_yaws_deg, seed=index)
+        c, axis = tgt_frame.T[:3, 3], tgt_frame.T[:3, 2]
+        transport, T_goal = [], plan.T_move @ T_grasp
+        for yaw in yaws:
+            T_turn = make_T(rotvec_to_matrix(np.radians(yaw) * axis))
+            T_turn[:3, 3] = c - T_turn[:3, :3] @ c
+            T_goal = T_turn @ plan.T_move @ T_grasp
+            # the primitive ends above the goal, where the robot looks at the source in its hand
+            T_above = make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal
+            transport_vmp = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
+            transport = [T @ off for T in transport_vmp.rollout(xs_t)]
+            try:
+                sim.plan_hand_poses(self.side, [T_lift] + transport + [T_goal])
+            except VilError:
+                continue
+            report.metrics["goal_yaw_deg"] = yaw
+            break
         if self.rec is not None:
             self.rec.log("execute/world/planned", _rr().LineStrips3D([np.array([T[:3, 3] for T in approach + [T_grasp] + transport])],
                                                                      colors=[[255, 220, 0]], radii=0.003))
@@ -454,6 +544,10 @@ class Executor:
                 return self._finish(report, sim)
             dt = cfg.transport_seconds / len(transport)
             sim.execute_hand_poses(self.side, transport, [dt] * len(transport))
+            if cfg.locate_in_hand:
+                T_goal = self._correct_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, report)
+            sim.execute_hand_poses(self.side, _line(sim.link_pose(f"{self.side}_palm"), T_goal, n),
+                                   [cfg.final_seconds / n] * n)
         except VilError as e:
             report.reason = "unreachable"
             report.metrics["error"] = str(e)

@@ -94,6 +94,8 @@ class GraspTrialResult:
     steps: int
     trace: SimTrace | None = None
     cpu_time: float = 0.0  # process CPU seconds (PhysX runs on the calling thread: one core)
+    closing_translation: float = float("nan")  # m, the object's shift in the palm frame while the hand closed
+    closing_rotation_deg: float = float("nan")
 
 
 def _drift(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -176,6 +178,8 @@ class GraspTrialWorld:
                     trace["phase"].append(phase)
                     trace["links"].append([T_from_pose(l.entity_pose) for l in link_list])
 
+        closing = (float("nan"), float("nan"))
+
         def finish(reason: str, drift: tuple[float, float] = (float("nan"), float("nan")), contacts: tuple[str, ...] = ()) -> GraspTrialResult:
             tr = None
             if record and trace["t"]:
@@ -190,7 +194,7 @@ class GraspTrialWorld:
                 )
             return GraspTrialResult(
                 reason == "success", reason, drift[0], drift[1], contacts, steps * self.dt,
-                time.perf_counter() - t_wall, steps, tr, time.process_time() - t_cpu,
+                time.perf_counter() - t_wall, steps, tr, time.process_time() - t_cpu, closing[0], closing[1],
             )
 
         n_app = max(1, round(cfg.approach_time / self.dt))
@@ -203,6 +207,7 @@ class GraspTrialWorld:
         if moved > cfg.approach_move_tol:
             return finish("collision_at_approach")
 
+        T_palm_obj_open = invert_T(self.hand.T_world_palm()) @ self._T_obj()
         n_close = max(1, round(cfg.close_time / self.dt))
         for i in range(n_close):
             s = (i + 1) / n_close
@@ -214,6 +219,7 @@ class GraspTrialWorld:
         step(int(cfg.settle_time / self.dt), "close")
         contacts = self.contact_links()
         T_palm_obj_ref = invert_T(self.hand.T_world_palm()) @ self._T_obj()
+        closing = _drift(T_palm_obj_ref, T_palm_obj_open)
         self.body.set_disable_gravity(False)
         self.body.wake_up()
 

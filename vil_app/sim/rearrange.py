@@ -22,7 +22,7 @@ import numpy as np
 import trimesh
 
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import apply_T, invert_T, make_T
+from vil_app.geometry.se3 import apply_T, invert_T, make_T, rotation_angle_deg
 from vil_app.objects.base import ObjectInstance
 from vil_app.sim.hand import FloatingHand
 from vil_app.sim.scene import (
@@ -195,6 +195,9 @@ class RearrangeTrialConfig:
     place_max_descent: float = 0.03  # place: m below the goal the guarded descent may go
     place_descent_time: float = 0.5  # s for that full descent
     place_press: float = 0.01  # m further down after the first contact (sets a tilted source flat)
+    locate_in_hand: bool = True  # above the goal, correct the hand goal for the source's pose in the hand
+    max_in_hand_shift: float = 0.06  # m: larger corrections are not applied (as in execute)
+    max_in_hand_turn_deg: float = 45.0
     check: RearrangeCheckConfig = field(default_factory=RearrangeCheckConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
@@ -323,6 +326,18 @@ def run_rearrange_trial(
     T_via = T_wh_goal.copy()
     T_via[2, 3] += cfg.via_height
     move(T_up, T_via, cfg.move_time)
+    if cfg.locate_in_hand:
+        # as the robot does above the goal (execute: it looks at the held source): the goal of the
+        # hand follows how the source sits in it now; here the simulator says where it is
+        T_palm_src = invert_T(hand.T_world_palm()) @ T_from_pose(src.pose)
+        T_new = T_goal_src @ invert_T(T_palm_src)
+        shift = float(np.linalg.norm(T_new[:3, 3] - T_wh_goal[:3, 3]))
+        if shift < cfg.max_in_hand_shift and rotation_angle_deg(T_new[:3, :3], T_wh_goal[:3, :3]) < cfg.max_in_hand_turn_deg:
+            T_wh_goal = T_new
+            T_via_new = T_wh_goal.copy()
+            T_via_new[2, 3] += cfg.via_height
+            move(T_via, T_via_new, cfg.move_time * 0.4)
+            T_via = T_via_new
     move(T_via, T_wh_goal, cfg.move_time * 0.6)
     T_palm_src = invert_T(hand.T_world_palm()) @ T_from_pose(src.pose)
     held = bool(np.linalg.norm(T_palm_src[:3, 3] - T_palm_src_grasped[:3, 3]) < cfg.held_tolerance)
@@ -352,7 +367,7 @@ def run_rearrange_trial(
         n = round(cfg.release_time / dt)
         for i in range(n):
             s = (i + 1) / n
-            hand.fingers.set(1.0 - s, cfg.preshape_thumb + (1.0 - cfg.preshape_thumb) * (1.0 - s))
+            hand.fingers.set(1.0 - s, 1.0 - s)  # fully open: a thumb left raised drags the source out on the retreat
             steps(1)
         T_back = T_wh_goal @ make_T(t=[0.0, 0.0, -cfg.retreat])
         move(T_wh_goal, T_back, 0.5)

@@ -1,0 +1,39 @@
+"""Re-locating an object held in the hand from one rendered view: the robot's own link is
+filtered out by its mesh, and the object's shift from where it was expected is recovered."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from vil_app.geometry.se3 import make_T, rotation_angle_deg, rotvec_to_matrix
+from vil_app.perception.single_view import locate_held_object
+from vil_app.rendering.camera import Intrinsics, look_at
+from vil_app.rendering.raycast import SceneObject, render_rgbd
+
+
+def test_recovers_the_in_hand_shift() -> None:
+    mug = trimesh.creation.annulus(r_min=0.035, r_max=0.042, height=0.10)  # a cup's wall
+    mug = trimesh.util.concatenate([mug, trimesh.creation.box([0.02, 0.06, 0.01], make_T(t=[0.05, 0.0, 0.02]))])
+    T_pred = make_T(t=[0.6, -0.1, 1.0])
+    T_true = make_T(rotvec_to_matrix(np.radians(12.0) * np.array([1.0, 0.0, 0.0])), [0.612, -0.092, 1.005])
+    palm = trimesh.creation.box([0.09, 0.03, 0.10])
+    T_palm = make_T(t=[0.60, -0.16, 1.06])
+    K = Intrinsics.azure_kinect_nfov()
+    T_wc = look_at(np.array([0.1, -0.1, 1.5]), T_pred[:3, 3], np.array([0.0, 0.0, 1.0]))
+    frame = render_rgbd([SceneObject("mug", mug, T_true, instance_id=1),
+                         SceneObject("robot/palm", palm, T_palm, instance_id=2)], K, T_wc)
+    model = np.asarray(trimesh.sample.sample_surface(mug, 3000, seed=0)[0]) + T_pred[:3, 3]
+    est = locate_held_object(frame.depth, K, T_wc, model, [palm.copy().apply_transform(T_palm)])
+    assert est is not None and est.fitness > 0.8
+    T_est = est.T_correction @ T_pred
+    assert np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]) < 0.005
+    assert rotation_angle_deg(T_est[:3, :3], T_true[:3, :3]) < 5.0
+
+
+def test_nothing_visible_gives_none() -> None:
+    K = Intrinsics.azure_kinect_nfov()
+    T_wc = look_at(np.array([0.1, -0.1, 1.5]), np.array([0.6, -0.1, 1.0]), np.array([0.0, 0.0, 1.0]))
+    depth = np.zeros((K.height, K.width), np.float32)
+    model = np.random.default_rng(0).normal(size=(500, 3)) * 0.03 + [0.6, -0.1, 1.0]
+    assert locate_held_object(depth, K, T_wc, model, []) is None

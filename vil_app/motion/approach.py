@@ -1,0 +1,143 @@
+"""Collision-aware approach paths for the open hand: from its current pose to a grasp, checked
+against the observed scene (points of the reconstructed objects) with the hand's collision
+spheres.
+
+The demonstrated movement primitive is kept where it is free; where it would sweep the hand
+through an object (measured: the primitive's path pushed a 25 cm bottle in 5 of 6 trials, the
+palm hitting its top), the hand goes up over the objects, across, and down to an entry pose
+from which a straight line reaches the pre-grasp pose. Planning in joint space (mplib,
+pinocchio + a sampler) would need collision meshes of the unknown objects; the reconstruction
+points with the hand spheres are what we have, and straight Cartesian legs are easy to check
+densely against them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation, Slerp
+
+from vil_app.geometry.se3 import make_T
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    pregrasp_offset: float = 0.10
+    """The pre-grasp pose: the grasp backed off this far (m) along the approach axis."""
+    hover_height: float = 0.15
+    """First entry tried: this far (m) above the pre-grasp pose (a vertical descent to it)."""
+    standoff: float = 0.10
+    """Second entry tried: the pre-grasp pose backed off this much further along the approach axis."""
+    margin: float = 0.01
+    """A hand sphere closer than its radius plus this (m) to an obstacle point collides."""
+    transit_clearance: float = 0.05
+    """Up-over-down transit: the lowest hand sphere this far (m) above the highest obstacle point."""
+    check_spacing: float = 0.01
+    """Legs are checked at poses this far apart (m) (and every 5 deg of rotation)."""
+    waypoint_spacing: float = 0.04
+    """Up-over-down transit waypoints this far apart (m): joint-space interpolation between IK
+    solutions far apart would leave the checked straight legs."""
+
+
+@dataclass(frozen=True)
+class ApproachPath:
+    """``transit``: poses from the current hand pose to ``entry`` (excluded: the start); ``entry``
+    -> pre-grasp and pre-grasp -> grasp are straight lines. ``kind``: 'primitive' (the movement
+    primitive's path was free) or 'over' (up, across, down)."""
+
+    transit: list[np.ndarray]
+    T_entry: np.ndarray
+    T_pre: np.ndarray
+    kind: str
+    entry: str  # 'hover' or 'standoff'
+
+
+def interpolate(T_a: np.ndarray, T_b: np.ndarray, n: int) -> list[np.ndarray]:
+    """``n`` poses from ``T_a`` (excluded) to ``T_b`` (included): linear in position, slerp in rotation."""
+    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T_a[:3, :3], T_b[:3, :3]])))
+    out = []
+    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+        out.append(make_T(slerp([s]).as_matrix()[0], (1.0 - s) * T_a[:3, 3] + s * T_b[:3, 3]))
+    return out
+
+
+def densify(T_start: np.ndarray, poses: list[np.ndarray], spacing: float) -> list[np.ndarray]:
+    """The piecewise path ``T_start`` -> poses with waypoints at most ``spacing`` (m) apart (and 10 deg)."""
+    out, prev = [], T_start
+    for T in poses:
+        dist = float(np.linalg.norm(T[:3, 3] - prev[:3, 3]))
+        ang = float(np.degrees(Rotation.from_matrix(prev[:3, :3].T @ T[:3, :3]).magnitude()))
+        out += interpolate(prev, T, max(1, int(np.ceil(max(dist / spacing, ang / 10.0)))))
+        prev = T
+    return out
+
+
+class HandPathChecker:
+    """Hand spheres (hand frame) against obstacle points (world)."""
+
+    def __init__(self, centres: np.ndarray, radii: np.ndarray, obstacles: np.ndarray, cfg: ApproachConfig) -> None:
+        self.centres, self.radii, self.cfg = np.asarray(centres), np.asarray(radii), cfg
+        self.points = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3)
+        self.tree = cKDTree(self.points) if len(self.points) else None
+        self.top = float(self.points[:, 2].max()) if len(self.points) else -np.inf
+
+    def collides(self, T: np.ndarray) -> bool:
+        """The open hand at pose ``T`` (4, 4) is within ``margin`` of an obstacle point."""
+        if self.tree is None:
+            return False
+        c = self.centres @ T[:3, :3].T + T[:3, 3]
+        d, _ = self.tree.query(c, distance_upper_bound=float(self.radii.max()) + self.cfg.margin)
+        return bool(np.any(d < self.radii + self.cfg.margin))
+
+    def path_collides(self, T_start: np.ndarray, poses: list[np.ndarray]) -> bool:
+        """Any pose on the piecewise path ``T_start`` -> poses[0] -> ... (densely interpolated) collides."""
+        prev = T_start
+        for T in poses:
+            dist = float(np.linalg.norm(T[:3, 3] - prev[:3, 3]))
+            ang = float(np.degrees(Rotation.from_matrix(prev[:3, :3].T @ T[:3, :3]).magnitude()))
+            n = max(1, int(np.ceil(max(dist / self.cfg.check_spacing, ang / 5.0))))
+            if any(self.collides(P) for P in interpolate(prev, T, n)):
+                return True
+            prev = T
+        return False
+
+    def lowest_offset(self, R: np.ndarray) -> float:
+        """Height of the lowest point of the hand's spheres below the hand origin at rotation ``R`` (<= 0 below)."""
+        return float(np.min((self.centres @ R.T)[:, 2] - self.radii))
+
+
+def hover_pose(T_grasp: np.ndarray, cfg: ApproachConfig) -> np.ndarray:
+    """The first entry pose tried: ``hover_height`` above the pre-grasp pose."""
+    return make_T(t=[0.0, 0.0, cfg.hover_height]) @ T_grasp @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
+
+
+def plan_approach(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.ndarray] | None,
+                  scene: HandPathChecker, cfg: ApproachConfig) -> ApproachPath | None:
+    """A free approach from ``T_now`` to the pre-grasp pose of ``T_grasp``, or ``None``.
+
+    ``primitive``: the movement primitive's poses from ``T_now`` to the hover pose
+    (:func:`hover_pose`), kept when free. ``scene`` holds every obstacle, the source included;
+    the last leg (pre-grasp -> grasp, where the fingers surround the source) is the caller's
+    to check against the source's reconstructed mesh."""
+    T_pre = T_grasp @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
+    entries = {
+        "hover": hover_pose(T_grasp, cfg),
+        "standoff": T_pre @ make_T(t=[0.0, 0.0, -cfg.standoff]),
+    }
+    for name, T_entry in entries.items():
+        if scene.collides(T_entry) or scene.path_collides(T_entry, [T_pre]):
+            continue
+        if name == "hover" and primitive is not None:
+            if not scene.path_collides(T_now, primitive + [T_entry]):
+                return ApproachPath(primitive, T_entry, T_pre, "primitive", name)
+        low = min(scene.lowest_offset(T_now[:3, :3]), scene.lowest_offset(T_entry[:3, :3]))
+        z = max(scene.top + cfg.transit_clearance - low, T_now[2, 3], T_entry[2, 3])
+        T_up = T_now.copy()
+        T_up[2, 3] = z
+        T_across = T_entry.copy()
+        T_across[2, 3] = z
+        corners = [T_up, T_across, T_entry]
+        if not scene.path_collides(T_now, corners):
+            return ApproachPath(densify(T_now, corners, cfg.waypoint_spacing), T_entry, T_pre, "over", name)
+    return None
