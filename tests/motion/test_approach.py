@@ -10,7 +10,13 @@ import trimesh
 from vil_app.geometry.se3 import make_T
 from vil_app.grasping.collision import hand_spheres
 from vil_app.grasping.hand_model import load_hand
-from vil_app.motion.approach import ApproachConfig, HandPathChecker, densify, hover_pose, plan_approach
+from vil_app.motion.approach import (
+    ApproachConfig,
+    HandPathChecker,
+    densify,
+    hover_pose,
+    plan_approach,
+)
 
 CFG = ApproachConfig()
 

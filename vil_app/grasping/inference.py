@@ -22,8 +22,14 @@ import torch
 from vil_app.geometry.se3 import invert_T
 from vil_app.grasping.discriminate import descriptor_distances
 from vil_app.mimo.field import Latent, MimoField
-from vil_app.mimo.transfer import (RegistrationConfig, TransferResult, ViewEvidence, optimise_pose, register_starts,
-                                  transfer_pose)
+from vil_app.mimo.transfer import (
+    RegistrationConfig,
+    TransferResult,
+    ViewEvidence,
+    optimise_pose,
+    register_starts,
+    transfer_pose,
+)
 
 
 @dataclass(frozen=True)

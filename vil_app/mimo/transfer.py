@@ -167,6 +167,11 @@ class RegistrationConfig:
     """m of Chamfer distance that a pose placing all of the reference in seen-through space costs."""
     free_space_margin: float = 0.005  # m: a point this much in front of the observed surface is a violation
     free_space_angle: float = 0.01  # rad: rays within this angle count as the same ray
+    observed_weight: float = 10.0
+    """Weight of the observed points' mean distance to the placed reference, added to the score
+    (the completed cloud of a poorly reconstructed category can favour wrong poses). `vil-app
+    bench frames`, 10 resting test instances each: container median 12.6 deg / 7 of 10 within
+    20 deg with it, 25.5 deg / 5 of 10 without; mug 3.5 / 9 of 10 with, 3.1 / 8 of 10 without."""
     upright_sweep: bool = True
     """With a support plane, the sweep also starts from each base turned upright (or upside down)
     onto the plane's normal, whatever its tilt: on one-view bowls the best registered start lay
@@ -185,6 +190,14 @@ def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
     from scipy.spatial import cKDTree
 
     return float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+
+
+def _explained(observed: np.ndarray, placed: np.ndarray) -> float:
+    """Mean distance (m) from each observed point to the placed reference: how well the pose
+    explains what the camera saw (one way: the reference's unseen side costs nothing)."""
+    from scipy.spatial import cKDTree
+
+    return float(cKDTree(placed).query(observed)[0].mean())
 
 
 def free_space_violation(points: np.ndarray, observed: np.ndarray, camera_centre: np.ndarray,
@@ -245,6 +258,8 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         placed = [ref @ T[:3, :3].T + T[:3, 3] for T in Ts]
         fits = np.array([_chamfer(p, tgt) for p in placed])
         score = fits.copy()
+        if cfg.observed_weight > 0 and len(obs):
+            score += cfg.observed_weight * np.array([_explained(obs, p) for p in placed])
         if c is not None and len(obs):
             score += cfg.free_space_weight * np.array([
                 free_space_violation(p, obs, c, cfg.free_space_margin, cfg.free_space_angle) for p in placed])

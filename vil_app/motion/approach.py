@@ -12,6 +12,7 @@ densely against them."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,9 @@ from vil_app.geometry.se3 import make_T
 class ApproachConfig:
     pregrasp_offset: float = 0.10
     """The pre-grasp pose: the grasp backed off this far (m) along the approach axis."""
+    shorter_pregrasp: tuple[float, ...] = (0.07, 0.05)
+    """Pre-grasp offsets (m) tried next when no entry reaches the first one (an object close by,
+    e.g. the bowl beside the mug, can fill the space 10 cm behind a side grasp)."""
     hover_height: float = 0.15
     """First entry tried: this far (m) above the pre-grasp pose (a vertical descent to it)."""
     standoff: float = 0.10
@@ -36,13 +40,14 @@ class ApproachConfig:
     check_spacing: float = 0.01
     """Legs are checked at poses this far apart (m) (and every 5 deg of rotation)."""
     waypoint_spacing: float = 0.04
-    """Up-over-down transit waypoints this far apart (m): joint-space interpolation between IK
-    solutions far apart would leave the checked straight legs."""
+    """Transit waypoints at most this far apart (m): joint-space interpolation between IK
+    solutions far apart would leave the checked path."""
 
 
 @dataclass(frozen=True)
 class ApproachPath:
-    """``transit``: poses from the current hand pose to ``entry`` (excluded: the start); ``entry``
+    """``transit``: poses from the current hand pose (excluded) to ``entry`` (included), at most
+    ``waypoint_spacing`` apart; ``entry``
     -> pre-grasp and pre-grasp -> grasp are straight lines. ``kind``: 'primitive' (the movement
     primitive's path was free) or 'over' (up, across, down)."""
 
@@ -120,6 +125,16 @@ def plan_approach(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.nda
     (:func:`hover_pose`), kept when free. ``scene`` holds every obstacle, the source included;
     the last leg (pre-grasp -> grasp, where the fingers surround the source) is the caller's
     to check against the source's reconstructed mesh."""
+    for offset in (cfg.pregrasp_offset, *cfg.shorter_pregrasp):
+        c = dataclasses.replace(cfg, pregrasp_offset=offset)
+        path = _plan_with_offset(T_now, T_grasp, primitive if offset == cfg.pregrasp_offset else None, scene, c)
+        if path is not None:
+            return path
+    return None
+
+
+def _plan_with_offset(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.ndarray] | None,
+                      scene: HandPathChecker, cfg: ApproachConfig) -> ApproachPath | None:
     T_pre = T_grasp @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
     entries = {
         "hover": hover_pose(T_grasp, cfg),
@@ -128,9 +143,9 @@ def plan_approach(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.nda
     for name, T_entry in entries.items():
         if scene.collides(T_entry) or scene.path_collides(T_entry, [T_pre]):
             continue
-        if name == "hover" and primitive is not None:
-            if not scene.path_collides(T_now, primitive + [T_entry]):
-                return ApproachPath(primitive, T_entry, T_pre, "primitive", name)
+        if name == "hover" and primitive is not None and not scene.path_collides(T_now, primitive + [T_entry]):
+            return ApproachPath(densify(T_now, primitive + [T_entry], cfg.waypoint_spacing), T_entry, T_pre,
+                                "primitive", name)
         low = min(scene.lowest_offset(T_now[:3, :3]), scene.lowest_offset(T_entry[:3, :3]))
         z = max(scene.top + cfg.transit_clearance - low, T_now[2, 3], T_entry[2, 3])
         T_up = T_now.copy()

@@ -39,6 +39,8 @@ class IKConfig:
     pos_tolerance: float = 5e-4  # m
     rot_tolerance_deg: float = 0.25
     rot_weight: float = 0.3  # metres per radian when mixing errors
+    near_restarts: int = 10  # the first restarts perturb the seed (rad std below) instead of drawing anew
+    near_sigma: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -124,7 +126,8 @@ class ArmKinematics:
         cfg: IKConfig = IKConfig(),
         n_solutions: int = 1,
     ) -> IKResult:
-        """Joint values reaching ``T_base_palm``: the seed first, then random restarts. If the
+        """Joint values reaching ``T_base_palm``: the seed first, then restarts (near the seed,
+        then anywhere in the limits). If the
         seed start converges it wins; otherwise up to ``n_solutions`` converged restarts are
         collected and the one closest to the seed (in joint space) is returned, so consecutive
         waypoints do not jump between IK branches. If none converges, the best start is
@@ -136,7 +139,12 @@ class ArmKinematics:
         total_it = 0
         found: list[tuple[np.ndarray, float, float]] = []
         for k in range(cfg.restarts + 1):
-            q0 = starts[0] if k == 0 else self.random_q(rng)
+            if k == 0:
+                q0 = starts[0]
+            elif k <= cfg.near_restarts:  # near the seed first: solutions on the seed's branch
+                q0 = np.clip(starts[0] + rng.normal(0.0, cfg.near_sigma, self.dof), self.lower, self.upper)
+            else:
+                q0 = self.random_q(rng)
             q, pe, re, it = self._solve_from(target, q0, cfg)
             total_it += it
             score = pe + cfg.rot_weight * np.radians(re)

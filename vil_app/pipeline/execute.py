@@ -64,6 +64,11 @@ class ExecuteConfig:
     lift_seconds: float = 0.8
     straight_line_steps: int = 5
     """Cartesian waypoints of the final approach (pre-grasp -> grasp) and of the lift."""
+    keyframe: str = "ready"
+    """The robot's configuration at the start of a trial (hands raised, clear of the objects)."""
+    max_joint_step: float = 1.0
+    """A grasp whose approach needs a larger joint step (rad) between two waypoints (an arm
+    reconfiguration, swinging it through the scene) is passed over."""
     approach_waypoints: int = 12
     """Poses of the movement primitive's approach to the hover pose (when that path is free)."""
     approach_seconds: float = 3.0
@@ -332,7 +337,12 @@ class Executor:
 
     # ------------------------------------------------------------------ one trial
     def run_trial(self, index: int) -> TrialReport:
-        from vil_app.grasping.inference import TransferConfig, plan_placement, transfer_grasps, transfer_object_frame
+        from vil_app.grasping.inference import (
+            TransferConfig,
+            plan_placement,
+            transfer_grasps,
+            transfer_object_frame,
+        )
         from vil_app.mimo.field import complete_cloud
         from vil_app.mimo.transfer import RegistrationConfig, ViewEvidence
         from vil_app.motion.vmp import ViaPoint
@@ -359,7 +369,7 @@ class Executor:
                                        1000 * cfg.seed + index, self.objects)
             scene = make_trial_scene(src, tgt, cfg.pose, rng)
         report = TrialReport(index, src.name, tgt.name, timings=timings)
-        sim = RobotSim(RobotSceneConfig(seed=int(rng.integers(1 << 31))))
+        sim = RobotSim(RobotSceneConfig(seed=int(rng.integers(1 << 31)), keyframe=cfg.keyframe))
         sim.add_object(src, scene.T_world_source, "source")
         sim.add_object(tgt, scene.T_world_target, "target")
         logger = None
@@ -372,7 +382,7 @@ class Executor:
         lap("scene")
 
         try:
-            obs, K, T_wc = self._observe(sim, rng)
+            obs, _, T_wc = self._observe(sim, rng)
         except VilError as e:
             report.reason = "segmentation_failed"
             report.metrics["error"] = str(e)
@@ -432,59 +442,22 @@ class Executor:
 
         # Approach paths: the primitive to the hover pose where free, else over the objects
         from vil_app.grasping.collision import hand_spheres
-        from vil_app.motion.approach import HandPathChecker, hover_pose, plan_approach
+        from vil_app.motion.approach import HandPathChecker, densify, hover_pose, plan_approach
 
         off, inv_off = self.T_palm_hand, invert_T(self.T_palm_hand)
         T_now = sim.link_pose(f"{self.side}_palm")
         gp = float(np.clip(skill.grasp_phase, 0.05, 0.95))
         vmp = skill.primitive
         centres, radii, _ = hand_spheres(self.hand)
-        obstacles = HandPathChecker(centres, radii, np.vstack([src_cloud, tgt_cloud]), cfg.approach)
+        # the reconstructions and what the camera saw (a reconstruction can come out lower than
+        # the object: the palm then met the top of a bottle on a path that looked free)
+        obstacles = HandPathChecker(centres, radii, np.vstack([src_cloud, tgt_cloud, src_partial, tgt_partial]),
+                                    cfg.approach)
         xs_a = np.linspace(1.0, gp, cfg.approach_waypoints + 1)[1:]
-        T_grasp, path = None, None
-        n_blocked = 0
-        for k in order:
-            T = T_cands[k]
-            T_hover = hover_pose(T, cfg.approach)
-            primitive = [P @ off for P in vmp.adapt(start=T_now @ inv_off,
-                                                    via_points=[ViaPoint(gp, T_hover @ inv_off)]).rollout(xs_a)]
-            path = plan_approach(T_now, T, primitive[:-1], obstacles, cfg.approach)
-            if path is None:
-                n_blocked += 1
-                continue
-            try:
-                sim.plan_hand_poses(self.side, path.transit + [path.T_pre, T, make_T(t=[0.0, 0.0, cfg.lift_height]) @ T])
-            except VilError:
-                continue
-            T_grasp = T
-            report.metrics["grasp_score"] = float(p[k]) if np.isfinite(p[k]) else None
-            report.metrics["grasp_descriptor_loss"] = float(tg.losses[k])
-            report.metrics["approach"] = f"{path.kind}/{path.entry}"
-            break
-        report.metrics["grasps_without_free_approach"] = n_blocked
-        lap("reachability")
-        if T_grasp is None:
-            report.reason = "unreachable"
-            return self._finish(report, sim)
-        if self.rec is not None:
-            from vil_app.viz.rgbd import log_axes
-
-            log_axes(self.rec, "grasping/chosen", T_grasp, 0.08)
-
         tgt_frame = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg,
                                           ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane))
         plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
                               tg.T_world_canon, tgt_frame.T, tcfg)
-        lap("placement")
-
-        # Hand trajectory: the approach planned above, then the demo's palm primitive adapted to
-        # the lift (via-point) and the placement goal, mapped to the robot hand frame.
-        assert path is not None
-        n = cfg.straight_line_steps
-        T_pre = path.T_pre
-        approach = path.transit + _line(path.T_entry, T_pre, n)
-        T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T_grasp
-        xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
         # an unreachable goal is turned about the target's axis where the target is symmetric
         # under that turn (a bowl: any yaw; a box: 180 deg)
         from vil_app.geometry.se3 import rotvec_to_matrix
@@ -492,35 +465,92 @@ class Executor:
 
         yaws = [0.0] + symmetric_yaws(tgt_cloud, tgt_frame.T, cfg.goal_yaws_deg, seed=index)
         c, axis = tgt_frame.T[:3, 3], tgt_frame.T[:3, 2]
-        transport, T_goal = [], plan.T_move @ T_grasp
+        turns = []
         for yaw in yaws:
             T_turn = make_T(rotvec_to_matrix(np.radians(yaw) * axis))
             T_turn[:3, 3] = c - T_turn[:3, :3] @ c
-            T_goal = T_turn @ plan.T_move @ T_grasp
-            # the primitive ends above the goal, where the robot looks at the source in its hand
-            T_above = make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal
-            transport_vmp = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
-            transport = [T @ off for T in transport_vmp.rollout(xs_t)]
-            try:
-                sim.plan_hand_poses(self.side, [T_lift] + transport + [T_goal])
-            except VilError:
+            turns.append((yaw, T_turn @ plan.T_move))
+        lap("placement")
+
+        n = cfg.straight_line_steps
+        xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
+
+        def plan_transport(T: np.ndarray, q_lifted: np.ndarray) -> tuple | None:
+            """The transport of grasp ``T``: the primitive from the lift to above the goal (where the
+            robot looks at the source in its hand), for the first reachable turn of the goal."""
+            T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T
+            for yaw, M in turns:
+                T_goal = M @ T
+                T_above = make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal
+                vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
+                poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], cfg.approach.waypoint_spacing)
+                try:
+                    # (no reconfiguration check: the source is in the air, and pouring turns the
+                    # wrist close to its limits)
+                    q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted)
+                    sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1])
+                except VilError:
+                    continue
+                return yaw, T_goal, poses, q
+            return None
+
+        T_grasp, path = None, None
+        counts = Counter()
+        for k in order:
+            T = T_cands[k]
+            T_hover = hover_pose(T, cfg.approach)
+            primitive = [P @ off for P in vmp.adapt(start=T_now @ inv_off,
+                                                    via_points=[ViaPoint(gp, T_hover @ inv_off)]).rollout(xs_a)]
+            path = plan_approach(T_now, T, primitive[:-1], obstacles, cfg.approach)
+            if path is None:
+                counts["no_free_approach"] += 1
                 continue
+            legs = [path.transit + _line(path.T_entry, path.T_pre, n), _line(path.T_pre, T, n),
+                    _line(T, make_T(t=[0.0, 0.0, cfg.lift_height]) @ T, n)]
+            try:
+                q_plan = sim.plan_hand_poses(self.side, [P for leg in legs for P in leg], max_joint_step=cfg.max_joint_step)
+            except VilError:
+                counts["grasp_unreachable"] += 1
+                continue
+            # the joint trajectories planned here are the ones executed (IK again at execution
+            # could pick another branch)
+            q_approach, q_close, q_lift = np.split(q_plan, np.cumsum([len(leg) for leg in legs])[:-1])
+            tp = plan_transport(T, q_lift[-1])
+            if tp is None:
+                counts["goal_unreachable"] += 1
+                continue
+            yaw, T_goal, transport, q_transport = tp
+            T_grasp = T
+            report.metrics["grasp_score"] = float(p[k]) if np.isfinite(p[k]) else None
+            report.metrics["grasp_descriptor_loss"] = float(tg.losses[k])
+            report.metrics["approach"] = f"{path.kind}/{path.entry}"
             report.metrics["goal_yaw_deg"] = yaw
             break
+        report.metrics["candidates_rejected"] = dict(counts)
+        lap("motion_planning")
+        if T_grasp is None:
+            report.reason = "unreachable"
+            return self._finish(report, sim)
+        if self.rec is not None:
+            from vil_app.viz.rgbd import log_axes
+
+            log_axes(self.rec, "grasping/chosen", T_grasp, 0.08)
+        assert path is not None
+        T_pre = path.T_pre
+        approach = path.transit + _line(path.T_entry, T_pre, n)
         if self.rec is not None:
             self.rec.log("execute/world/planned", _rr().LineStrips3D([np.array([T[:3, 3] for T in approach + [T_grasp] + transport])],
                                                                      colors=[[255, 220, 0]], radii=0.003))
-        lap("motion_planning")
 
         try:
             T_obj_start = sim.object_pose("source")
             sim.set_hand(self.side, 0.0, 0.35, 0.3)
-            sim.execute_hand_poses(self.side, approach, [cfg.approach_seconds / len(approach)] * len(approach))
+            sim.track_arm(self.side, q_approach, [cfg.approach_seconds / len(approach)] * len(approach))
             report.metrics["pushed_before_pregrasp_m"] = float(np.linalg.norm(sim.object_pose("source")[:3, 3] - T_obj_start[:3, 3]))
             # pre-grasp -> grasp and the lift as straight lines: joint-space interpolation between
             # two IK solutions 10 cm apart swings the open hand sideways into the object
             n = cfg.straight_line_steps
-            sim.execute_hand_poses(self.side, _line(T_pre, T_grasp, n), [1.0 / n] * n)
+            sim.track_arm(self.side, q_close, [1.0 / n] * n)
             pushed = float(np.linalg.norm(sim.object_pose("source")[:3, 3] - T_obj_start[:3, 3]))
             report.metrics["pushed_at_approach_m"] = pushed
             T_hand_err = invert_T(sim.link_pose(f"{self.side}_palm")) @ T_grasp
@@ -532,7 +562,7 @@ class Executor:
             z0 = sim.object_pose("source")[2, 3]
             T_palm0 = sim.link_pose(f"{self.side}_palm")
             T_rel0 = invert_T(T_palm0) @ sim.object_pose("source")
-            sim.execute_hand_poses(self.side, _line(T_grasp, T_lift, n), [cfg.lift_seconds / n] * n)
+            sim.track_arm(self.side, q_lift, [cfg.lift_seconds / n] * n)
             lifted = sim.object_pose("source")[2, 3] - z0
             T_palm1 = sim.link_pose(f"{self.side}_palm")
             drift = invert_T(T_rel0) @ invert_T(T_palm1) @ sim.object_pose("source")
@@ -543,7 +573,7 @@ class Executor:
                 report.reason = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
                 return self._finish(report, sim)
             dt = cfg.transport_seconds / len(transport)
-            sim.execute_hand_poses(self.side, transport, [dt] * len(transport))
+            sim.track_arm(self.side, q_transport, [dt] * len(transport))
             if cfg.locate_in_hand:
                 T_goal = self._correct_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, report)
             sim.execute_hand_poses(self.side, _line(sim.link_pose(f"{self.side}_palm"), T_goal, n),
@@ -588,10 +618,9 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
     """Run ``cfg.trials`` trials of the skill in ``skill_dir``; writes ``report.json``,
     ``config.yaml`` and ``execute.rrd`` into ``out_dir``."""
     from vil_app.pipeline.skill import Skill
+    from vil_app.robots import get_robot
     from vil_app.viz.blueprint import send_blueprint
     from vil_app.viz.core import close_recording, open_recording
-
-    from vil_app.robots import get_robot
 
     get_robot(cfg.robot)  # an unknown robot is refused first, listing the known ones
     skill = Skill.load(skill_dir)

@@ -123,7 +123,14 @@ class ArmarDESim:
                     home[f"Arm{S}{i + 1}_{n}"] = arm[n]
         look = dict(home)
         look["Neck_2_Pitch"] = 0.65
-        return {"home": home, "look_at_table": look}
+        # looking at the table with the hands raised and drawn in (palms ~1.30 m high, 0.40 m in
+        # front): from "look_at_table" the right palm hung 6 cm above a 25 cm bottle, hid its top
+        # from the camera and met it on the first move
+        ready = dict(look)
+        for S in ("L", "R"):
+            ready[f"Arm{S}{ARM.index('Sho2') + 1}_Sho2"] = 0.6
+            ready[f"Arm{S}{ARM.index('Elb1') + 1}_Elb1"] = 2.2
+        return {"home": home, "look_at_table": look, "ready": ready}
 
     def keyframe(self, name: str) -> dict[str, float]:
         kf = self.keyframes

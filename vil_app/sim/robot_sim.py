@@ -211,11 +211,14 @@ class RobotSim:
         final = float(np.max(np.abs(q[idx] - Q[-1])))
         return TrackingResult(max_err, final, n_steps)
 
-    def plan_hand_poses(self, side: str, T_world_hands: list[np.ndarray], ik_cfg: IKConfig = IKConfig()) -> np.ndarray:
-        """IK for each hand pose (world frame) with warm starts; VilError if one is unreachable."""
+    def plan_hand_poses(self, side: str, T_world_hands: list[np.ndarray], ik_cfg: IKConfig = IKConfig(),
+                        max_joint_step: float = np.inf, q_start: np.ndarray | None = None) -> np.ndarray:
+        """IK for each hand pose (world frame) with warm starts from the arm's configuration now
+        (or ``q_start``); VilError if one is unreachable or if consecutive solutions differ by
+        more than ``max_joint_step`` rad in a joint."""
         arm = self.arm(side)
         T_world_base = self.link_pose("platform")
-        q_seed = self.chain_q(side)
+        q_seed = self.chain_q(side) if q_start is None else np.asarray(q_start, dtype=np.float64)
         out = []
         for k, T in enumerate(T_world_hands):
             T_base = invert_T(T_world_base) @ np.asarray(T, dtype=np.float64)
@@ -227,14 +230,28 @@ class RobotSim:
                     "target closer to the robot",
                     stage="execute",
                 )
+            step = float(np.max(np.abs(res.q - q_seed)))
+            if step > max_joint_step:
+                # a jump between IK branches: the tracked spline would swing the arm through the
+                # scene (measured: 2 rad tracking errors and the fingers driven into the table)
+                raise VilError(
+                    f"waypoint {k} of the {side} hand needs an arm reconfiguration ({step:.2f} rad in one step) "
+                    f"at {np.round(np.asarray(T)[:3, 3], 3).tolist()}",
+                    stage="execute",
+                )
             out.append(res.q)
             q_seed = res.q
         return np.array(out)
 
-    def execute_hand_poses(self, side: str, T_world_hands: list[np.ndarray], durations: list[float] | np.ndarray) -> TrackingResult:
+    def execute_hand_poses(self, side: str, T_world_hands: list[np.ndarray], durations: list[float] | np.ndarray,
+                           max_joint_step: float = np.inf) -> TrackingResult:
         """Move the ``side`` hand through poses (IK per waypoint, warm-started, min-jerk joint
         interpolation, PD tracking)."""
-        q = self.plan_hand_poses(side, T_world_hands)
+        q = self.plan_hand_poses(side, T_world_hands, max_joint_step=max_joint_step)
+        return self.track(self.arm(side).joint_names, q, np.asarray(durations, dtype=np.float64))
+
+    def track_arm(self, side: str, q: np.ndarray, durations: list[float] | np.ndarray) -> TrackingResult:
+        """PD-track a joint trajectory of the ``side`` arm planned by ``plan_hand_poses``."""
         return self.track(self.arm(side).joint_names, q, np.asarray(durations, dtype=np.float64))
 
     def set_hand(self, side: str, fingers: float, thumb: float | None = None, seconds: float = 0.5) -> None:
