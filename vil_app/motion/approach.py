@@ -13,6 +13,7 @@ densely against them."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,24 +118,31 @@ def hover_pose(T_grasp: np.ndarray, cfg: ApproachConfig) -> np.ndarray:
     return make_T(t=[0.0, 0.0, cfg.hover_height]) @ T_grasp @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
 
 
-def plan_approach(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.ndarray] | None,
-                  scene: HandPathChecker, cfg: ApproachConfig) -> ApproachPath | None:
-    """A free approach from ``T_now`` to the pre-grasp pose of ``T_grasp``, or ``None``.
+def approach_paths(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.ndarray] | None,
+                   scene: HandPathChecker, cfg: ApproachConfig) -> Iterator[ApproachPath]:
+    """Free approaches from ``T_now`` to the pre-grasp pose of ``T_grasp``, most preferred first
+    (the caller takes the first the arm can follow: which is reachable is for IK to say).
 
-    ``primitive``: the movement primitive's poses from ``T_now`` to the hover pose
-    (:func:`hover_pose`), kept when free. ``scene`` holds every obstacle, the source included;
-    the last leg (pre-grasp -> grasp, where the fingers surround the source) is the caller's
-    to check against the source's reconstructed mesh."""
+    Pre-grasp offsets: ``pregrasp_offset``, then ``shorter_pregrasp``; per offset, entries above
+    the pre-grasp (hover) then behind it (stand-off); per entry, the movement primitive
+    (``primitive``: its poses from ``T_now`` to the hover pose of :func:`hover_pose`; first offset
+    only), then up-over-down with the hand turning while it crosses, then turning first where it
+    is (on the way up, low over the objects the turn would sweep the fingers through them).
+    ``scene`` holds every obstacle, the source included; the last leg (pre-grasp -> grasp, where
+    the fingers surround the source) is the caller's to check against the source's mesh."""
     for offset in (cfg.pregrasp_offset, *cfg.shorter_pregrasp):
         c = dataclasses.replace(cfg, pregrasp_offset=offset)
-        path = _plan_with_offset(T_now, T_grasp, primitive if offset == cfg.pregrasp_offset else None, scene, c)
-        if path is not None:
-            return path
-    return None
+        yield from _paths_with_offset(T_now, T_grasp, primitive if offset == cfg.pregrasp_offset else None, scene, c)
 
 
-def _plan_with_offset(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.ndarray] | None,
-                      scene: HandPathChecker, cfg: ApproachConfig) -> ApproachPath | None:
+def plan_approach(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.ndarray] | None,
+                  scene: HandPathChecker, cfg: ApproachConfig) -> ApproachPath | None:
+    """The first of :func:`approach_paths`, or ``None``."""
+    return next(approach_paths(T_now, T_grasp, primitive, scene, cfg), None)
+
+
+def _paths_with_offset(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np.ndarray] | None,
+                       scene: HandPathChecker, cfg: ApproachConfig) -> Iterator[ApproachPath]:
     T_pre = T_grasp @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
     entries = {
         "hover": hover_pose(T_grasp, cfg),
@@ -144,15 +152,15 @@ def _plan_with_offset(T_now: np.ndarray, T_grasp: np.ndarray, primitive: list[np
         if scene.collides(T_entry) or scene.path_collides(T_entry, [T_pre]):
             continue
         if name == "hover" and primitive is not None and not scene.path_collides(T_now, primitive + [T_entry]):
-            return ApproachPath(densify(T_now, primitive + [T_entry], cfg.waypoint_spacing), T_entry, T_pre,
-                                "primitive", name)
-        low = min(scene.lowest_offset(T_now[:3, :3]), scene.lowest_offset(T_entry[:3, :3]))
-        z = max(scene.top + cfg.transit_clearance - low, T_now[2, 3], T_entry[2, 3])
-        T_up = T_now.copy()
-        T_up[2, 3] = z
-        T_across = T_entry.copy()
-        T_across[2, 3] = z
-        corners = [T_up, T_across, T_entry]
-        if not scene.path_collides(T_now, corners):
-            return ApproachPath(densify(T_now, corners, cfg.waypoint_spacing), T_entry, T_pre, "over", name)
-    return None
+            yield ApproachPath(densify(T_now, primitive + [T_entry], cfg.waypoint_spacing), T_entry, T_pre,
+                               "primitive", name)
+        R_now, R_entry = T_now[:3, :3], T_entry[:3, :3]
+        low = min(scene.lowest_offset(R_now), scene.lowest_offset(R_entry))
+        z = max(scene.top + cfg.transit_clearance - low, T_entry[2, 3])
+        T_up, T_across = T_now.copy(), T_entry.copy()
+        T_up[2, 3] = T_across[2, 3] = z
+        T_turned = make_T(R_entry, T_now[:3, 3])
+        T_turned_up = make_T(R_entry, T_up[:3, 3])
+        for kind, corners in (("over", [T_up, T_across, T_entry]), ("turn-over", [T_turned, T_turned_up, T_across, T_entry])):
+            if not scene.path_collides(T_now, corners):
+                yield ApproachPath(densify(T_now, corners, cfg.waypoint_spacing), T_entry, T_pre, kind, name)

@@ -66,6 +66,8 @@ class ExecuteConfig:
     """Cartesian waypoints of the final approach (pre-grasp -> grasp) and of the lift."""
     keyframe: str = "ready"
     """The robot's configuration at the start of a trial (hands raised, clear of the objects)."""
+    approach_options: int = 6
+    """Free approach paths tried per grasp (in the planner's order) until IK follows one."""
     max_joint_step: float = 1.0
     """A grasp whose approach needs a larger joint step (rad) between two waypoints (an arm
     reconfiguration, swinging it through the scene) is passed over."""
@@ -442,7 +444,7 @@ class Executor:
 
         # Approach paths: the primitive to the hover pose where free, else over the objects
         from vil_app.grasping.collision import hand_spheres
-        from vil_app.motion.approach import HandPathChecker, densify, hover_pose, plan_approach
+        from vil_app.motion.approach import HandPathChecker, approach_paths, densify, hover_pose
 
         off, inv_off = self.T_palm_hand, invert_T(self.T_palm_hand)
         T_now = sim.link_pose(f"{self.side}_palm")
@@ -501,16 +503,27 @@ class Executor:
             T_hover = hover_pose(T, cfg.approach)
             primitive = [P @ off for P in vmp.adapt(start=T_now @ inv_off,
                                                     via_points=[ViaPoint(gp, T_hover @ inv_off)]).rollout(xs_a)]
-            path = plan_approach(T_now, T, primitive[:-1], obstacles, cfg.approach)
-            if path is None:
-                counts["no_free_approach"] += 1
-                continue
-            legs = [path.transit + _line(path.T_entry, path.T_pre, n), _line(path.T_pre, T, n),
-                    _line(T, make_T(t=[0.0, 0.0, cfg.lift_height]) @ T, n)]
-            try:
-                q_plan = sim.plan_hand_poses(self.side, [P for leg in legs for P in leg], max_joint_step=cfg.max_joint_step)
+            try:  # the grasp pose itself first: cheap, and most unreachable grasps fail here
+                sim.plan_hand_poses(self.side, [T])
             except VilError:
                 counts["grasp_unreachable"] += 1
+                continue
+            path, q_plan, n_options = None, None, 0
+            for option in approach_paths(T_now, T, primitive[:-1], obstacles, cfg.approach):
+                if n_options == cfg.approach_options:
+                    break
+                n_options += 1
+                legs = [option.transit + _line(option.T_entry, option.T_pre, n), _line(option.T_pre, T, n),
+                        _line(T, make_T(t=[0.0, 0.0, cfg.lift_height]) @ T, n)]
+                try:
+                    q_plan = sim.plan_hand_poses(self.side, [P for leg in legs for P in leg],
+                                                 max_joint_step=cfg.max_joint_step)
+                except VilError:
+                    continue
+                path = option
+                break
+            if path is None or q_plan is None:
+                counts["grasp_unreachable" if n_options else "no_free_approach"] += 1
                 continue
             # the joint trajectories planned here are the ones executed (IK again at execution
             # could pick another branch)
