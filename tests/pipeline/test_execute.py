@@ -53,6 +53,10 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     assert "/execute/world/objects/source" in ents
     if t.reason != "segmentation_failed":  # the registered source frame and the feasibility check
         assert {"/grasping/source_frame", "/grasping/feasible", "/grasping/infeasible"} <= set(ents)
+    if "approach" in t.metrics:  # a grasp with a whole plan was chosen
+        assert "/execute/world/planned" in ents
+    if t.metrics.get("in_hand", "not_visible") != "not_visible":  # the held source was located
+        assert {"/execute/world/held/predicted", "/execute/world/held/located"} <= set(ents)
 
 
 @pytest.mark.slow
@@ -71,3 +75,9 @@ def test_unknown_robot_and_missing_skill(tmp_path: Path) -> None:
                         str(tmp_path / "no_skill")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "armar-de-sim" in r.stderr  # the known robots are listed
+
+
+def test_unknown_start_pose_is_refused_before_anything_is_written(tmp_path: Path) -> None:
+    with pytest.raises(VilError, match="ready"):
+        run_execute(tmp_path / "no_skill", ExecuteConfig(keyframe="nowhere"), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()

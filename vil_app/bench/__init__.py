@@ -50,3 +50,16 @@ def write_results(out_dir: Path, name: str, results: dict[str, Any]) -> Path:
     path = Path(out_dir) / f"{name}.json"
     atomic_write_text(path, json.dumps(results, indent=2, default=float))
     return path
+
+
+def print_table(title: str, columns: tuple[str, ...] | list[str], rows: list[tuple[str, ...]]) -> None:
+    """A suite's result table on the console (rich)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for c in columns:
+        table.add_column(c)
+    for r in rows:
+        table.add_row(*r)
+    Console().print(table)

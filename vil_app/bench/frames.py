@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from vil_app.bench import BenchSuite
+from vil_app.bench import BenchSuite, print_table
 
 CATEGORIES = ("mug", "bowl", "bottle", "container")
 VARIANTS: dict[str, dict[str, float]] = {  # RegistrationConfig overrides
@@ -44,8 +44,6 @@ def frame_error(T_est: np.ndarray, T_true: np.ndarray, symmetry: str) -> tuple[f
 def run(out_dir: Path, quick: bool, seed: int, trials: int = 10) -> dict[str, Any]:
     import torch
     import trimesh
-    from rich.console import Console
-    from rich.table import Table
 
     from vil_app.geometry.se3 import make_T
     from vil_app.grasping.inference import TransferConfig, transfer_object_frame
@@ -99,12 +97,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 10) -> dict[str, An
             rows.append((cat_name, name, f"{r['median_rotation_deg']:.1f}", f"{r['within_20deg']:.2f}",
                          f"{r['median_xy_mm']:.0f}", f"{r['within_2cm']:.2f}", f"{r['seconds']:.1f}"))
         results["categories"][cat_name] = res_cat
-    table = Table(title=f"Object frames on {n} unseen resting instances per category, one noisy view")
-    for col in ("category", "scoring", "median rot (deg)", "< 20 deg", "median xy (mm)", "< 2 cm", "s / object"):
-        table.add_column(col)
-    for row in rows:
-        table.add_row(*row)
-    Console().print(table)
+    print_table(f"Object frames on {n} unseen resting instances per category, one noisy view",
+                ("category", "scoring", "median rot (deg)", "< 20 deg", "median xy (mm)", "< 2 cm", "s / object"), rows)
     return results
 
 

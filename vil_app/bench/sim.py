@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from vil_app.bench import BenchSuite
+from vil_app.bench import BenchSuite, print_table
 
 
 def _cylinder():  # type: ignore[no-untyped-def]
@@ -56,8 +56,6 @@ def table_grasp_grid(quick: bool) -> list[np.ndarray]:
 
 
 def run(out_dir: Path, quick: bool = False, seed: int = 0, trials: int = 20) -> dict[str, Any]:
-    from rich.console import Console
-    from rich.table import Table
 
     from vil_app.geometry.se3 import make_T, rotation_angle_deg
     from vil_app.motion.ik import ArmKinematics
@@ -187,12 +185,7 @@ def run(out_dir: Path, quick: bool = False, seed: int = 0, trials: int = 20) -> 
     rows.append((f"FK/IK round trip, max over {len(pe)}", f"{1000 * max(pe):.2f} mm / {max(re):.3f} deg", "1 mm / 0.5 deg"))
     rows.append(("IK time per pose (with restarts)", f"{1000 * ik_time:.0f} ms", "report"))
 
-    table = Table(title="bench sim (2-core CPU)")
-    for c in ("measure", "value", "target"):
-        table.add_column(c)
-    for r in rows:
-        table.add_row(*r)
-    Console().print(table)
+    print_table("bench sim (2-core CPU)", ("measure", "value", "target"), rows)
     return results
 
 

@@ -186,18 +186,16 @@ class RegistrationConfig:
     demonstrated placement."""
 
 
-def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
-    from scipy.spatial import cKDTree
-
-    return float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
-
-
 def _explained(observed: np.ndarray, placed: np.ndarray) -> float:
     """Mean distance (m) from each observed point to the placed reference: how well the pose
     explains what the camera saw (one way: the reference's unseen side costs nothing)."""
     from scipy.spatial import cKDTree
 
     return float(cKDTree(placed).query(observed)[0].mean())
+
+
+def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    return _explained(a, b) + _explained(b, a)
 
 
 def free_space_violation(points: np.ndarray, observed: np.ndarray, camera_centre: np.ndarray,

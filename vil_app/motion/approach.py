@@ -68,13 +68,14 @@ def interpolate(T_a: np.ndarray, T_b: np.ndarray, n: int) -> list[np.ndarray]:
     return out
 
 
-def densify(T_start: np.ndarray, poses: list[np.ndarray], spacing: float) -> list[np.ndarray]:
-    """The piecewise path ``T_start`` -> poses with waypoints at most ``spacing`` (m) apart (and 10 deg)."""
+def densify(T_start: np.ndarray, poses: list[np.ndarray], spacing: float, max_deg: float = 10.0) -> list[np.ndarray]:
+    """The piecewise path ``T_start`` -> poses with waypoints at most ``spacing`` (m) and
+    ``max_deg`` apart (``T_start`` excluded)."""
     out, prev = [], T_start
     for T in poses:
         dist = float(np.linalg.norm(T[:3, 3] - prev[:3, 3]))
         ang = float(np.degrees(Rotation.from_matrix(prev[:3, :3].T @ T[:3, :3]).magnitude()))
-        out += interpolate(prev, T, max(1, int(np.ceil(max(dist / spacing, ang / 10.0)))))
+        out += interpolate(prev, T, max(1, int(np.ceil(max(dist / spacing, ang / max_deg)))))
         prev = T
     return out
 
@@ -98,15 +99,7 @@ class HandPathChecker:
 
     def path_collides(self, T_start: np.ndarray, poses: list[np.ndarray]) -> bool:
         """Any pose on the piecewise path ``T_start`` -> poses[0] -> ... (densely interpolated) collides."""
-        prev = T_start
-        for T in poses:
-            dist = float(np.linalg.norm(T[:3, 3] - prev[:3, 3]))
-            ang = float(np.degrees(Rotation.from_matrix(prev[:3, :3].T @ T[:3, :3]).magnitude()))
-            n = max(1, int(np.ceil(max(dist / self.cfg.check_spacing, ang / 5.0))))
-            if any(self.collides(P) for P in interpolate(prev, T, n)):
-                return True
-            prev = T
-        return False
+        return any(self.collides(P) for P in densify(T_start, poses, self.cfg.check_spacing, 5.0))
 
     def lowest_offset(self, R: np.ndarray) -> float:
         """Height of the lowest point of the hand's spheres below the hand origin at rotation ``R`` (<= 0 below)."""

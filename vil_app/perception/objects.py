@@ -25,6 +25,7 @@ import numpy as np
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import apply_T
 from vil_app.perception.hand import FrameObservation, HandFrame
+from vil_app.perception.scene import icp_point_to_point
 from vil_app.registry import Registry
 
 
@@ -109,15 +110,7 @@ def _pcd(points: np.ndarray):
 def _icp(src: np.ndarray, dst: np.ndarray, init: np.ndarray, cfg: ObjectsConfig) -> tuple[np.ndarray, float, float]:
     """Point-to-point ICP of model points ``src`` (object frame) onto ``dst`` (world) from
     ``init``; returns the pose, fitness (share of src matched) and inlier RMSE."""
-    import open3d as o3d
-
-    reg = o3d.pipelines.registration
-    s, d = _pcd(src), _pcd(dst)
-    crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
-    est = reg.TransformationEstimationPointToPoint()
-    r = reg.registration_icp(s, d, cfg.icp_max_dist_m, init, est, crit)
-    r = reg.registration_icp(s, d, cfg.icp_fine_dist_m, r.transformation, est, crit)
-    return np.asarray(r.transformation).copy(), float(r.fitness), float(r.inlier_rmse)
+    return icp_point_to_point(src, dst, init, cfg.icp_max_dist_m, cfg.icp_fine_dist_m, cfg.icp_iterations)
 
 
 def _nearest(a: np.ndarray, b: np.ndarray) -> np.ndarray:

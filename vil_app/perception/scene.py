@@ -154,3 +154,22 @@ def estimate_table(points_world: np.ndarray, cfg: TableConfig = TableConfig(), w
         f"no table plane found{where}: no near-horizontal plane (within {cfg.max_tilt_deg} deg of world +z) "
         f"holds {cfg.min_inlier_fraction:.0%} of the depth points; check camera.yaml's T_world_cam"
     )
+
+
+def icp_point_to_point(src: np.ndarray, dst: np.ndarray, init: np.ndarray, max_dist: float, fine_dist: float,
+                       iterations: int) -> tuple[np.ndarray, float, float]:
+    """Point-to-point ICP (Open3D) of ``src`` onto ``dst`` from ``init``, coarse (``max_dist``) then
+    fine (``fine_dist``); returns the transform, fitness (share of ``src`` matched) and inlier RMSE."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+
+    def pcd(points: np.ndarray):
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+
+    s, d = pcd(src), pcd(dst)
+    crit = reg.ICPConvergenceCriteria(max_iteration=iterations)
+    est = reg.TransformationEstimationPointToPoint()
+    r = reg.registration_icp(s, d, max_dist, init, est, crit)
+    r = reg.registration_icp(s, d, fine_dist, r.transformation, est, crit)
+    return np.asarray(r.transformation).copy(), float(r.fitness), float(r.inlier_rmse)

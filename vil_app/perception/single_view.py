@@ -12,7 +12,7 @@ import numpy as np
 import trimesh
 
 from vil_app.errors import VilError
-from vil_app.perception.scene import TableConfig, TablePlane, estimate_table, pointmap_world
+from vil_app.perception.scene import TableConfig, TablePlane, estimate_table, icp_point_to_point, pointmap_world
 from vil_app.rendering.camera import Intrinsics
 
 
@@ -160,8 +160,6 @@ def locate_held_object(
         pts = pts[~_self_filter(pts, robot_meshes, cfg.self_filter_margin_m)]
     if len(pts) < cfg.min_points:
         return None
-    reg = o3d.pipelines.registration
-    obs = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     mod = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model))
     # only the side of the prediction the camera can see: the back and inner walls would pull
     # the visible surface onto them (hidden point removal, Katz et al. 2007)
@@ -169,11 +167,8 @@ def locate_held_object(
     diameter = float(np.linalg.norm(model.max(axis=0) - model.min(axis=0)))
     _, visible = mod.hidden_point_removal(cam, 100.0 * max(diameter, float(np.linalg.norm(model.mean(axis=0) - cam))))
     if len(visible) >= cfg.min_points:
-        mod = mod.select_by_index(visible)
-    crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
-    est = reg.TransformationEstimationPointToPoint()
-    r = reg.registration_icp(obs, mod, cfg.icp_max_dist_m, np.eye(4), est, crit)
-    r = reg.registration_icp(obs, mod, cfg.icp_fine_dist_m, r.transformation, est, crit)
+        model = model[np.asarray(visible)]
+    T_obs, fitness, rmse = icp_point_to_point(pts, model, np.eye(4), cfg.icp_max_dist_m, cfg.icp_fine_dist_m,
+                                              cfg.icp_iterations)
     # ICP moved the observation onto the prediction; the object moved the other way
-    T = np.linalg.inv(np.asarray(r.transformation))
-    return HeldObjectEstimate(T, len(pts), float(r.fitness), float(r.inlier_rmse))
+    return HeldObjectEstimate(np.linalg.inv(T_obs), len(pts), fitness, rmse)

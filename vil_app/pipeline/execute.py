@@ -259,6 +259,12 @@ class Executor:
         if est is None:
             report.metrics["in_hand"] = "not_visible"
             return T_goal
+        if self.rec is not None:
+            from vil_app.viz.core import log_points
+
+            located = model @ est.T_correction[:3, :3].T + est.T_correction[:3, 3]
+            log_points(self.rec, "execute/world/held/predicted", model, (230, 160, 120), static=False)
+            log_points(self.rec, "execute/world/held/located", located, (240, 90, 40), static=False)
         centre = model.mean(axis=0)
         shift = float(np.linalg.norm(est.T_correction[:3, :3] @ centre + est.T_correction[:3, 3] - centre))
         turn = float(rotation_angle_deg(est.T_correction[:3, :3], np.eye(3)))
@@ -635,7 +641,8 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
     from vil_app.viz.blueprint import send_blueprint
     from vil_app.viz.core import close_recording, open_recording
 
-    get_robot(cfg.robot)  # an unknown robot is refused first, listing the known ones
+    robot = get_robot(cfg.robot)  # an unknown robot is refused first, listing the known ones
+    robot.keyframe(cfg.keyframe)  # so is an unknown start pose (VilError listing the known ones)
     skill = Skill.load(skill_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

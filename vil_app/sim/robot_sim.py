@@ -243,11 +243,10 @@ class RobotSim:
             q_seed = res.q
         return np.array(out)
 
-    def execute_hand_poses(self, side: str, T_world_hands: list[np.ndarray], durations: list[float] | np.ndarray,
-                           max_joint_step: float = np.inf) -> TrackingResult:
+    def execute_hand_poses(self, side: str, T_world_hands: list[np.ndarray], durations: list[float] | np.ndarray) -> TrackingResult:
         """Move the ``side`` hand through poses (IK per waypoint, warm-started, min-jerk joint
         interpolation, PD tracking)."""
-        q = self.plan_hand_poses(side, T_world_hands, max_joint_step=max_joint_step)
+        q = self.plan_hand_poses(side, T_world_hands)
         return self.track(self.arm(side).joint_names, q, np.asarray(durations, dtype=np.float64))
 
     def track_arm(self, side: str, q: np.ndarray, durations: list[float] | np.ndarray) -> TrackingResult:
