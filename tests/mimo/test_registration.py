@@ -90,3 +90,16 @@ def test_rest_on_plane_puts_a_tilted_floating_estimate_on_the_table(view) -> Non
     assert abs(float(apply_T(out, ref)[:, 2].min()) - base) < 1e-9
     lying = _about_centre(Rotation.from_euler("y", 80, degrees=True).as_matrix(), centre) @ T
     assert np.array_equal(rest_on_plane(lying, ref, plane, 20.0), lying)  # not resting upright: unchanged
+
+
+def test_upright_evidence_rules_out_an_upside_down_frame(view) -> None:
+    mug, T, partial, camera, ref, centre = view
+    flip = _about_centre(Rotation.from_euler("x", 180, degrees=True).as_matrix(), centre) @ T
+    starts = TransferResult(flip, 1.0, flip[None], np.array([1.0]), 0, 0.0)
+    # a completion that came out upside down (as the poorly trained container field's did)
+    wrong = apply_T(flip, np.asarray(trimesh.sample.sample_surface(mug.mesh, 1500, seed=5)[0]))
+    plane = np.array([0.0, 0.0, 1.0, -(T[2, 3] + mug.mesh.bounds[0, 2])])
+    free = register_starts(starts, ref, wrong, ViewEvidence(partial, camera, plane), RegistrationConfig())
+    assert free.T[2, 2] < 0.0  # the completion wins: upside down
+    up = register_starts(starts, ref, wrong, ViewEvidence(partial, camera, plane, upright=True), RegistrationConfig())
+    assert up.T[2, 2] > np.cos(np.radians(RegistrationConfig().upright_deg))

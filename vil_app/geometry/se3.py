@@ -76,3 +76,19 @@ def look_at_rotation(forward: np.ndarray, up_hint: np.ndarray = np.array([0.0, 0
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=1)
+
+
+def remove_twist(R: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The swing part of rotation ``R`` (swing-twist decomposition): ``R`` without its turn about
+    the unit ``axis``. For an object symmetric about ``axis`` that turn is unobservable."""
+    from scipy.spatial.transform import Rotation
+
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    p = float(np.dot([x, y, z], a)) * a
+    twist = np.array([p[0], p[1], p[2], w])
+    n = float(np.linalg.norm(twist))
+    if n < 1e-12:  # a half turn about an axis orthogonal to ``axis``: no twist to remove
+        return np.asarray(R, dtype=np.float64).copy()
+    return (Rotation.from_quat([x, y, z, w]) * Rotation.from_quat(twist / n).inv()).as_matrix()

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from vil_app.geometry.se3 import invert_T
+from vil_app.geometry.se3 import apply_T, invert_T, make_T
 from vil_app.grasping.discriminate import descriptor_distances
 from vil_app.mimo.field import Latent, MimoField
 from vil_app.mimo.transfer import (
@@ -46,6 +46,10 @@ class TransferConfig:
     noise: float = 0.0025
     seed: int = 0
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    keypoint_box_scaling: bool = True
+    """Place the keypoints on the observed objects by their position in the objects' bounding
+    boxes (registered frames), not at the canonical offset: a taller bottle's mouth is higher,
+    a wider bowl's rim farther out (:func:`box_scaled_point`)."""
 
 
 @dataclass(frozen=True)
@@ -158,10 +162,16 @@ def plan_placement(
     ``T_move = T_kp_target @ inv(T_kp_source)``."""
     X = np.asarray(placement.query_points, dtype=np.float64)
     out = []
-    for field, cloud, desc, T_init in (
-        (target_field, target_cloud, placement.target_descriptors, T_world_canon_target @ placement.T_target_keypoint),
-        (source_field, source_cloud, placement.source_descriptors, T_world_canon_source @ placement.T_source_keypoint),
+    for field, cloud, desc, T_canon, canon_cloud, T_kp in (
+        (target_field, target_cloud, placement.target_descriptors, T_world_canon_target, placement.target_cloud,
+         placement.T_target_keypoint),
+        (source_field, source_cloud, placement.source_descriptors, T_world_canon_source, placement.source_cloud,
+         placement.T_source_keypoint),
     ):
+        T_init = T_canon @ T_kp
+        if cfg.keypoint_box_scaling:
+            local = apply_T(invert_T(T_canon), np.asarray(cloud, dtype=np.float64))
+            T_init = T_canon @ make_T(T_kp[:3, :3], box_scaled_point(T_kp[:3, 3], np.asarray(canon_cloud), local))
         lat = field.encode(cloud)
         if cfg.placement_iters <= 0:
             out.append((T_init, float(descriptor_distances(field, lat, desc, T_init[None], X)[0])))
@@ -173,6 +183,20 @@ def plan_placement(
         out.append((T[0], float(loss[0])))
     (T_kt, lt), (T_ks, ls) = out
     return PlacementPlan(T_kt @ invert_T(T_ks), T_kt, T_ks, (lt, ls))
+
+
+def box_scaled_point(p: np.ndarray, reference: np.ndarray, observed: np.ndarray,
+                     percentiles: tuple[float, float] = (2.0, 98.0), scale_limits: tuple[float, float] = (0.5, 2.0)
+                     ) -> np.ndarray:
+    """The point of ``observed`` (M, 3) at the place ``p`` has in ``reference`` (N, 3), both in
+    one object frame: per axis, the same fraction of the robust bounding box (``percentiles``),
+    with the per-axis scale kept within ``scale_limits``. A category-level correspondence for
+    instances that differ mostly in size and proportions."""
+    lo_r, hi_r = np.percentile(reference, percentiles, axis=0)
+    lo_o, hi_o = np.percentile(observed, percentiles, axis=0)
+    scale = np.clip((hi_o - lo_o) / np.maximum(hi_r - lo_r, 1e-6), *scale_limits)
+    centre_r, centre_o = 0.5 * (lo_r + hi_r), 0.5 * (lo_o + hi_o)
+    return centre_o + (np.asarray(p, dtype=np.float64) - centre_r) * scale
 
 
 def symmetric_yaws(points: np.ndarray, T_world_frame: np.ndarray, yaws_deg: Sequence[float],
@@ -198,3 +222,13 @@ def symmetric_yaws(points: np.ndarray, T_world_frame: np.ndarray, yaws_deg: Sequ
         if float(tree.query((a - c) @ R.T + c)[0].mean()) <= tolerance * base:
             out.append(float(yaw))
     return out
+
+
+def turn_about_axis(T_world_frame: np.ndarray, yaw_deg: float) -> np.ndarray:
+    """The world transform turning by ``yaw_deg`` about the frame's z axis through its origin."""
+    from vil_app.geometry.se3 import rotvec_to_matrix
+
+    c, axis = T_world_frame[:3, 3], T_world_frame[:3, 2]
+    T = make_T(rotvec_to_matrix(np.radians(yaw_deg) * axis))
+    T[:3, 3] = c - T[:3, :3] @ c
+    return T

@@ -148,6 +148,11 @@ class ViewEvidence:
     points: np.ndarray
     camera_centre: np.ndarray | None = None
     support_plane: np.ndarray | None = None
+    upright: bool = False
+    """The object stands on the plane with its up axis along the normal, as the target of a
+    pour or place must (its opening up): poses tilted more than ``RegistrationConfig.upright_deg``
+    are not considered. (The container field, poorly trained, scored an upside-down frame best
+    on the place_mug demo; the demonstrated relation then held the mug upside down.)"""
 
 
 @dataclass(frozen=True)
@@ -176,6 +181,8 @@ class RegistrationConfig:
     """With a support plane, the sweep also starts from each base turned upright (or upside down)
     onto the plane's normal, whatever its tilt: on one-view bowls the best registered start lay
     24-75 deg tilted (beyond ``snap_deg``) in 2 of 3 execute trials looked at."""
+    upright_deg: float = 30.0
+    """With upright evidence: the largest tilt (deg) of a pose's up axis from the plane's normal."""
     snap_deg: float = 20.0
     """With a support plane: a registered up axis (z) within this angle of its normal (or of the
     opposite) is turned onto it, and the placed reference is moved along the normal until its
@@ -249,6 +256,10 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
     est = o3d.pipelines.registration.TransformationEstimationPointToPoint()
     crit = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=cfg.iters)
     c = None if evidence is None or evidence.camera_centre is None else np.asarray(evidence.camera_centre, np.float64)
+    up = None
+    if evidence is not None and evidence.upright and evidence.support_plane is not None:
+        up = np.asarray(evidence.support_plane[:3], np.float64)
+        up = up / np.linalg.norm(up)
 
     def refine(starts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         Ts = np.stack([np.asarray(o3d.pipelines.registration.registration_icp(
@@ -261,6 +272,8 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         if c is not None and len(obs):
             score += cfg.free_space_weight * np.array([
                 free_space_violation(p, obs, c, cfg.free_space_margin, cfg.free_space_angle) for p in placed])
+        if up is not None:
+            score[Ts[:, :3, 2] @ up < np.cos(np.radians(cfg.upright_deg))] = np.inf
         return Ts, fits, score
 
     Ts, fits, score = refine(result.all_T)
@@ -269,7 +282,7 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         centre = ref.mean(axis=0)
         turns = [make_T(Rotation.from_euler("z", a).as_matrix()) for a in
                  np.linspace(0.0, 2 * np.pi, cfg.azimuth_steps, endpoint=False)[1:]]
-        if cfg.flip:  # the same sweep upside down (180 deg about x first)
+        if cfg.flip and up is None:  # the same sweep upside down (180 deg about x first)
             flip = make_T(Rotation.from_euler("x", np.pi).as_matrix())
             turns += [Rz @ flip for Rz in [np.eye(4)] + turns]
         # T @ C @ Rz @ inv(C): the placed reference turned about its own z axis through its centre
@@ -279,12 +292,17 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         base_loss = list(losses[bases])
         if cfg.upright_sweep and evidence is not None and evidence.support_plane is not None:
             n = np.asarray(evidence.support_plane[:3], np.float64)
-            base_T += [snap_up_axis(Ts[b], centre, n, 180.0) for b in bases]
+            flip_about_centre = C @ make_T(Rotation.from_euler("x", np.pi).as_matrix()) @ Ci
+            for b in bases:
+                T0 = Ts[b] @ flip_about_centre if up is not None and Ts[b][:3, 2] @ n < 0 else Ts[b]
+                base_T.append(snap_up_axis(T0, centre, n, 180.0))
             base_loss += list(losses[bases])
         swept = np.stack([T0 @ C @ Rz @ Ci for T0 in base_T for Rz in turns + [np.eye(4)]])
         Ts2, fits2, score2 = refine(swept)
         Ts, fits, score = np.concatenate([Ts, Ts2]), np.concatenate([fits, fits2]), np.concatenate([score, score2])
         losses = np.concatenate([losses, np.repeat(base_loss, len(turns) + 1)])
+    if not np.isfinite(score).any():  # nothing upright: the least tilted pose, stood upright below
+        score = -Ts[:, :3, 2] @ up
     best = int(np.argmin(score))
     T_best = Ts[best]
     if evidence is not None and evidence.support_plane is not None:

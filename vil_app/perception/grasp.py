@@ -38,10 +38,22 @@ class GraspConfig:
     """t_T: the source is at its final pose once within this distance (and ``rest_angle_deg``)."""
     rest_angle_deg: float = 4.0
     icp_max_dist_m: float = 0.01
+    icp_coarse_dist_m: tuple[float, ...] = (0.04, 0.02)
+    """Coarse ICP passes (correspondence distances, m) before the ``icp_max_dist_m`` ones: the
+    hand's pose, from keypoints of a hand closed around a bottle, drifted 5-8 cm / 30-45 deg
+    over the bundled pour_bottle demo (ground truth), beyond a 1 cm correspondence search."""
     icp_iterations: int = 40
-    max_correction_m: float = 0.02
-    max_correction_deg: float = 10.0
-    """The registration may correct the hand's motion by at most this much."""
+    max_correction_m: float = 0.08
+    max_correction_deg: float = 45.0
+    """The registration may correct the hand's motion by at most this much, and only where it
+    fits the view at t_T better than the hand's motion does."""
+    min_fitness: float = 0.5
+    """... and where at least this share of the points seen at t_T lie on the moved model."""
+    trust_hand_fitness: float = 0.7
+    """The hand's motion is kept as it is where this share of the points seen at t_T already
+    lie within ``icp_max_dist_m`` of the model it moves: ICP on a partial view of a nearly
+    symmetric body then slides it (on the bundled pour_mug demo: 1.1 cm / 5 deg from the truth
+    by the hand, 2.7 cm / 18 deg after ICP)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,8 +129,13 @@ def grasp_timing(
 
 def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.ndarray, cfg: GraspConfig) -> np.ndarray:
     """World-frame motion taking the source cloud at t_g onto its cloud at t_T: ICP from ``init``
-    (the hand's motion), kept only if it fits and stays within the allowed correction.
+    (the hand's motion), coarse to fine, where the hand's motion does not explain the view at
+    t_T (``trust_hand_fitness``); kept only if it explains the view better than ``init`` and
+    stays within the allowed correction.
 
+    The view at t_T (partial, the hand in front of it) is registered onto the t_g model, not the
+    other way: then every seen point must find the model, while the model's unseen side costs
+    nothing (the other direction matched 21 % of the model on the pour_bottle demo).
     (A second start from the tracked object motion was tried: its ICP fitness picks wrong
     rotations of near-symmetric partial clouds, so the hand's motion is the only start.)"""
     import open3d as o3d
@@ -126,14 +143,23 @@ def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.nda
     reg = o3d.pipelines.registration
     if len(src_pts_tg) < 10 or len(src_pts_tT) < 10:
         return init
-    s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tg))
-    d = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tT))
+    model = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tg))
+    seen = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts_tT))
     crit = reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations)
-    r = reg.registration_icp(s, d, cfg.icp_max_dist_m, init, reg.TransformationEstimationPointToPoint(), crit)
-    r = reg.registration_icp(s, d, cfg.icp_max_dist_m * 0.5, r.transformation, reg.TransformationEstimationPointToPoint(), crit)
-    T = np.asarray(r.transformation).copy()
+    est = reg.TransformationEstimationPointToPoint()
+    init = np.asarray(init, dtype=np.float64)
+    T_back = invert_T(init)  # the view at t_T moved back onto the model at t_g
+    if reg.evaluate_registration(seen, model, cfg.icp_max_dist_m, T_back).fitness >= cfg.trust_hand_fitness:
+        return init
+    fine = cfg.icp_max_dist_m * 0.5
+    for dist in (*cfg.icp_coarse_dist_m, cfg.icp_max_dist_m, fine):
+        r = reg.registration_icp(seen, model, dist, T_back, est, crit)
+        T_back = np.asarray(r.transformation).copy()
+    before = reg.evaluate_registration(seen, model, fine, invert_T(init)).fitness
+    T = invert_T(T_back)
     dT = invert_T(init) @ T
-    if r.fitness < 0.3 or np.linalg.norm(dT[:3, 3]) > cfg.max_correction_m or rotation_angle_deg(np.eye(3), dT[:3, :3]) > cfg.max_correction_deg:
+    if (r.fitness < cfg.min_fitness or r.fitness <= before or np.linalg.norm(dT[:3, 3]) > cfg.max_correction_m
+            or rotation_angle_deg(np.eye(3), dT[:3, :3]) > cfg.max_correction_deg):
         return init
     return T
 

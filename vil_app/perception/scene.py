@@ -81,16 +81,27 @@ class TablePlane:
         """Signed height of world points above the plane (metres)."""
         return np.asarray(points_world, np.float64) @ self.normal + self.offset
 
+    def over_table(self, points_world: np.ndarray, margin: float | None = None) -> np.ndarray:
+        """Boolean mask: points above or below the table's visible outline grown by ``margin``
+        (default ``cfg.hull_margin_m``)."""
+        p = np.asarray(points_world, np.float64).reshape(-1, 3)
+        local = (p - self.T_world_table[:3, 3]) @ self.T_world_table[:3, :2]
+        return _inside_convex(local, self.hull_xy, self.cfg.hull_margin_m if margin is None else margin)
+
+    def height_over_table(self, points_world: np.ndarray, margin: float | None = None) -> np.ndarray:
+        """Height above the plane of points over the table's outline, +inf for the others (an arm
+        beside the table may be lower than its top)."""
+        p = np.asarray(points_world, np.float64).reshape(-1, 3)
+        return np.where(self.over_table(p, margin), self.height(p), np.inf)
+
     def in_workspace(self, points_world: np.ndarray) -> np.ndarray:
         """Boolean mask: above the table's noise band, below the workspace top, over the table."""
         p = np.asarray(points_world, np.float64)
         h = self.height(p)
         ok = np.isfinite(h) & (h > self.cfg.workspace_min_height_m) & (h < self.cfg.workspace_max_height_m)
         if ok.any():
-            local = (p[ok] - self.T_world_table[:3, 3]) @ self.T_world_table[:3, :2]
-            inside = _inside_convex(local, self.hull_xy, self.cfg.hull_margin_m)
             idx = np.nonzero(ok)[0]
-            ok[idx[~inside]] = False
+            ok[idx[~self.over_table(p[ok])]] = False
         return ok
 
 

@@ -24,6 +24,11 @@ class SingleViewConfig:
     cluster_eps_m: float = 0.015
     """DBSCAN neighbourhood radius (Open3D ``cluster_dbscan``)."""
     cluster_min_points: int = 10
+    merge_depth_step_m: float = 0.02
+    """Clusters linked in the image through neighbouring pixels whose depths differ by less
+    than this are merged into one object (:func:`merge_image_connected`)."""
+    merge_radius_px: int = 5
+    """... pixels at most this far apart in the image count as linked."""
     min_object_points: int = 60
     """Clusters smaller than this are noise (flying pixels, table texture artefacts)."""
     self_filter_margin_m: float = 0.02
@@ -57,6 +62,52 @@ def _self_filter(points: np.ndarray, robot_meshes: list[trimesh.Trimesh], margin
     return d < margin
 
 
+def merge_image_connected(labels: np.ndarray, pixel_index: np.ndarray, depth_m: np.ndarray,
+                          depth_step_m: float, radius_px: int = 3) -> np.ndarray:
+    """Merge point clusters that are one surface in the image: linked through object pixels at
+    most ``radius_px`` apart whose depths differ by less than ``depth_step_m``.
+
+    Why: the walls of an open box seen edge-on leave only a thin line of pixels along the rim,
+    too sparse in 3D for one DBSCAN cluster (measured: a container split in two halves and the
+    bottle beside it dropped as the third cluster). In the image that line still connects the
+    halves, with gaps of a pixel or two where the depth noise drops pixels; two objects apart on
+    the table, or one in front of the other (a depth step), stay apart. ``labels`` (N,) are DBSCAN labels (-1 noise) of the object points whose flat pixel
+    indices are ``pixel_index``; returns relabelled clusters (noise points kept at -1)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    h, w = depth_m.shape
+    grid = np.full(h * w, -1, dtype=np.int64)
+    grid[pixel_index] = np.arange(len(pixel_index))
+    grid = grid.reshape(h, w)
+    depth = np.asarray(depth_m, dtype=np.float64)
+    rows, cols = [], []
+    offsets = [(dy, dx) for dy in range(radius_px + 1) for dx in range(-radius_px, radius_px + 1)
+               if (dy > 0 or dx > 0) and dy * dy + dx * dx <= radius_px * radius_px]
+    for dy, dx in offsets:  # each pixel and its neighbour at (+dy, +dx)
+        sa = (slice(0, h - dy), slice(max(0, -dx), w - max(0, dx)))
+        sb = (slice(dy, h), slice(max(0, dx), w - max(0, -dx)))
+        a, b, da, db = grid[sa], grid[sb], depth[sa], depth[sb]
+        ok = (a >= 0) & (b >= 0) & (np.abs(da - db) < depth_step_m)
+        rows.append(a[ok])
+        cols.append(b[ok])
+    n = len(pixel_index)
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    _, comp = connected_components(coo_matrix((np.ones(len(r)), (r, c)), shape=(n, n)), directed=False)
+    # clusters sharing an image component are one object
+    k = int(labels.max()) + 1 if len(labels) else 0
+    sel = labels >= 0
+    if k < 2 or not sel.any():
+        return labels
+    m = int(comp.max()) + 1
+    link = coo_matrix((np.ones(int(sel.sum())), (labels[sel], k + comp[sel])), shape=(k + m, k + m))
+    _, group = connected_components(link, directed=False)
+    out = np.where(sel, group[np.clip(labels, 0, None)], -1)
+    _, out_sel = np.unique(out[sel], return_inverse=True)
+    out[sel] = out_sel
+    return out
+
+
 def segment_tabletop(
     depth_m: np.ndarray,
     K: Intrinsics,
@@ -84,6 +135,7 @@ def segment_tabletop(
         raise VilError("no object found on the table in the head camera view")
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(obj_pts))
     labels = np.asarray(pcd.cluster_dbscan(cfg.cluster_eps_m, cfg.cluster_min_points, print_progress=False))
+    labels = merge_image_connected(labels, obj_idx, depth_m, cfg.merge_depth_step_m, cfg.merge_radius_px)
     sizes = [(int((labels == k).sum()), k) for k in range(int(labels.max()) + 1 if len(labels) else 0)]
     sizes = sorted([s for s in sizes if s[0] >= cfg.min_object_points], reverse=True)
     if len(sizes) < n_objects:

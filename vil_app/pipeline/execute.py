@@ -23,9 +23,10 @@ import trimesh
 
 from vil_app.config import save_config
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import invert_T, make_T, rotation_angle_deg
+from vil_app.geometry.se3 import invert_T, make_T, remove_twist, rotation_angle_deg
 from vil_app.io import atomic_write_text
 from vil_app.motion.approach import ApproachConfig
+from vil_app.motion.arm_collision import ArmCheckConfig
 from vil_app.rendering.noise import DepthNoise, apply_depth_noise
 
 
@@ -58,6 +59,8 @@ class ExecuteConfig:
     """Least height (m) of the open hand above the table at the grasp and pre-grasp poses."""
     approach: ApproachConfig = field(default_factory=ApproachConfig)
     """The approach path: pre-grasp offset, hover / stand-off entries, clearances (motion.approach)."""
+    arm_check: ArmCheckConfig = field(default_factory=ArmCheckConfig)
+    """The links behind the hand checked along the planned joint trajectories (motion.arm_collision)."""
     lift_height: float = 0.08
     """After closing, the hand lifts the source straight up this far (m) before the task motion,
     so that the grasp check does not depend on the shape of the demonstrated motion."""
@@ -91,6 +94,14 @@ class ExecuteConfig:
     goal_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
     """Turns of the placement goal about the target's axis tried, in order, when the goal is
     unreachable (only those under which the target's reconstruction is symmetric)."""
+    grasp_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
+    """Turns of each grasp about the source's axis added as candidates, where the source's
+    reconstruction is symmetric under the turn (a bottle: any yaw; a mug: none). The registered
+    frame's yaw of a symmetric source is arbitrary, and so is the side the demonstrated grasp
+    lands on: without the turns, all grasps of one trial can sit out of the arm's reach."""
+    grasp_yaw_tries: int = 3
+    """Per grasp, at most this many of its turns are kept: those whose approach points most
+    along the line from the shoulder to the grasp (a reach heuristic; IK decides)."""
     transport_seconds: float = 4.0
     object_transfer_iters: int = 50
     object_transfer_starts: int = 10
@@ -213,6 +224,7 @@ class Executor:
             self.evaluator = load_evaluator()
         self.side = skill.hand_side
         self.hand = load_hand(side=self.side)  # type: ignore[arg-type]
+        self._arm_spheres: Any = None
         self.T_palm_hand = palm_offset(self.hand)
         self.t_offset = 0.0
         self.demo_scene = None
@@ -240,9 +252,12 @@ class Executor:
         return frame, depth, K, T_wc, robot_meshes
 
     def _correct_goal(self, sim: Any, rng: np.random.Generator, T_goal: np.ndarray, T_grasp: np.ndarray,
-                      src_cloud: np.ndarray, tgt_cloud: np.ndarray, report: TrialReport) -> np.ndarray:
+                      src_cloud: np.ndarray, tgt_cloud: np.ndarray, report: TrialReport,
+                      symmetry_axis: np.ndarray | None = None) -> np.ndarray:
         """Look at the held source, locate it (the grasp may have shifted it in the hand) and
-        return the hand goal that brings it, as it is held now, to its planned goal."""
+        return the hand goal that brings it, as it is held now, to its planned goal.
+        ``symmetry_axis``: the source's axis (world, at the grasp) when it is symmetric about it;
+        the located turn about that axis is then dropped (unobservable, and harmless)."""
         from vil_app.perception.single_view import locate_held_object
 
         cfg = self.cfg
@@ -266,13 +281,17 @@ class Executor:
             log_points(self.rec, "execute/world/held/predicted", model, (230, 160, 120), static=False)
             log_points(self.rec, "execute/world/held/located", located, (240, 90, 40), static=False)
         centre = model.mean(axis=0)
-        shift = float(np.linalg.norm(est.T_correction[:3, :3] @ centre + est.T_correction[:3, 3] - centre))
-        turn = float(rotation_angle_deg(est.T_correction[:3, :3], np.eye(3)))
+        C = est.T_correction
+        if symmetry_axis is not None:
+            R = remove_twist(C[:3, :3], D0[:3, :3] @ symmetry_axis)
+            C = make_T(R, C[:3, :3] @ centre + C[:3, 3] - R @ centre)
+        shift = float(np.linalg.norm(C[:3, :3] @ centre + C[:3, 3] - centre))
+        turn = float(rotation_angle_deg(C[:3, :3], np.eye(3)))
         report.metrics.update({"in_hand_shift_m": shift, "in_hand_turn_deg": turn, "in_hand_fitness": est.fitness})
         if shift > cfg.max_in_hand_shift or turn > cfg.max_in_hand_turn_deg or est.fitness < 0.5:
             report.metrics["in_hand"] = "implausible"
             return T_goal
-        D = est.T_correction @ D0
+        D = C @ D0
         T_new = T_goal @ invert_T(T_grasp) @ invert_T(D) @ T_hand
         try:
             sim.plan_hand_poses(self.side, [T_new])
@@ -329,6 +348,45 @@ class Executor:
         ok &= checker.closing_counts(T) >= cfg.min_closing_points
         h = plane_clearance(T, checker.centres, checker.radii, table.normal, table.offset, cfg.approach.pregrasp_offset)
         return T, ok & (h > cfg.table_clearance)
+
+    def _turned_grasps(self, sim: Any, tg: Any, src_cloud: np.ndarray, index: int
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """The transferred grasps, and their turns about the source's axis where the source is
+        symmetric (``grasp_yaws_deg``), at most ``grasp_yaw_tries`` per grasp, best reach first;
+        the index of the transferred grasp each comes from and the world turn applied to it;
+        whether the source is symmetric under every turn (a body of revolution).
+
+        A turned grasp is the demonstrated grasp on the source's frame turned about its axis (as
+        valid a frame for a symmetric source); under that frame the demonstrated relation to the
+        target gives the same hand goal as the unturned grasp: the hand ends where the
+        demonstrator's did, relative to the target and to gravity (and a bottle does not pour
+        hanging from a palm turned upside down)."""
+        from vil_app.grasping.inference import symmetric_yaws, turn_about_axis
+
+        cfg = self.cfg
+        T0 = tg.T_world_hand
+        yaws = symmetric_yaws(src_cloud, tg.T_world_canon, cfg.grasp_yaws_deg, seed=index)
+        round_source = len(yaws) == len(cfg.grasp_yaws_deg) > 0
+        if not yaws or cfg.grasp_yaw_tries <= 1:
+            return T0, np.arange(len(T0)), np.broadcast_to(np.eye(4), T0.shape).copy(), round_source
+        U = np.stack([turn_about_axis(tg.T_world_canon, y) for y in [0.0] + yaws])  # (Y, 4, 4)
+        turned = np.einsum("yij,njk->nyik", U, T0)  # (N, Y, 4, 4)
+        shoulder = sim.link_pose(f"{self.side}_shoulder_1")[:3, 3]
+        d = turned[..., :3, 3] - shoulder
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        reach = np.einsum("nyi,nyi->ny", turned[..., :3, 2], d)
+        keep = np.argsort(-reach, axis=1, kind="stable")[:, : cfg.grasp_yaw_tries]
+        T = np.take_along_axis(turned, keep[..., None, None], axis=1).reshape(-1, 4, 4)
+        return T, np.repeat(np.arange(len(T0)), keep.shape[1]), U[keep.reshape(-1)], round_source
+
+    def _arm_checker(self, sim: Any, obstacles: np.ndarray, table: Any) -> Any:
+        """The arm's links behind the hand against ``obstacles`` (world points) and the table."""
+        from vil_app.motion.arm_collision import ArmPathChecker, ArmSpheres
+
+        if self._arm_spheres is None:
+            self._arm_spheres = ArmSpheres(sim.arm(self.side), str(sim.robot.urdf_path), self.cfg.arm_check)
+        return ArmPathChecker(self._arm_spheres, sim.link_pose("platform"), obstacles,
+                              lambda pts: table.height_over_table(pts, 0.0))
 
     def _score(self, latent: Any, T_world_hand: np.ndarray) -> np.ndarray:
         """Evaluator success probabilities (NaN without an evaluator)."""
@@ -419,8 +477,10 @@ class Executor:
         src_view = ViewEvidence(src_partial, T_wc[:3, 3], table_plane)
         tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, src_cloud, tcfg,
                              src_view)
-        T_cands = tg.T_world_hand
         lap("grasp_transfer")
+        T_cands, base, turned_by, round_source = self._turned_grasps(sim, tg, src_cloud, index)
+        losses = tg.losses[base]
+        report.metrics["grasp_candidates"] = len(T_cands)
         T_cands, feasible = self._feasible(src_mesh, T_cands, obs.table)
         report.metrics["feasible_grasps"] = int(feasible.sum())
         if self.rec is not None:
@@ -441,7 +501,7 @@ class Executor:
                     T_cands[k], p[k] = self._refine(lat_src, T_cands[k])
             order = np.lexsort((-p, ~feasible))
         else:
-            order = np.lexsort((tg.losses, ~feasible))
+            order = np.lexsort((losses, ~feasible))
         lap("evaluation")
         if self.rec is not None:
             from vil_app.viz.rgbd import log_frames
@@ -459,36 +519,34 @@ class Executor:
         centres, radii, _ = hand_spheres(self.hand)
         # the reconstructions and what the camera saw (a reconstruction can come out lower than
         # the object: the palm then met the top of a bottle on a path that looked free)
-        obstacles = HandPathChecker(centres, radii, np.vstack([src_cloud, tgt_cloud, src_partial, tgt_partial]),
-                                    cfg.approach)
+        scene_points = np.vstack([src_cloud, tgt_cloud, src_partial, tgt_partial])
+        obstacles = HandPathChecker(centres, radii, scene_points, cfg.approach)
+        arm_scene = self._arm_checker(sim, scene_points, obs.table)
+        # carrying the source, the arm must clear the target (the source moves with the hand)
+        arm_transport = self._arm_checker(sim, np.vstack([tgt_cloud, tgt_partial]), obs.table)
         xs_a = np.linspace(1.0, gp, cfg.approach_waypoints + 1)[1:]
         tgt_frame = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg,
-                                          ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane))
+                                          ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane, upright=True))
         plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
                               tg.T_world_canon, tgt_frame.T, tcfg)
         # an unreachable goal is turned about the target's axis where the target is symmetric
         # under that turn (a bowl: any yaw; a box: 180 deg)
-        from vil_app.geometry.se3 import rotvec_to_matrix
-        from vil_app.grasping.inference import symmetric_yaws
+        from vil_app.grasping.inference import symmetric_yaws, turn_about_axis
 
         yaws = [0.0] + symmetric_yaws(tgt_cloud, tgt_frame.T, cfg.goal_yaws_deg, seed=index)
-        c, axis = tgt_frame.T[:3, 3], tgt_frame.T[:3, 2]
-        turns = []
-        for yaw in yaws:
-            T_turn = make_T(rotvec_to_matrix(np.radians(yaw) * axis))
-            T_turn[:3, 3] = c - T_turn[:3, :3] @ c
-            turns.append((yaw, T_turn @ plan.T_move))
+        turns = [(yaw, turn_about_axis(tgt_frame.T, yaw) @ plan.T_move) for yaw in yaws]
         lap("placement")
 
         n = cfg.straight_line_steps
         xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
 
-        def plan_transport(T: np.ndarray, q_lifted: np.ndarray) -> tuple | None:
-            """The transport of grasp ``T``: the primitive from the lift to above the goal (where the
-            robot looks at the source in its hand), for the first reachable turn of the goal."""
+        def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray) -> tuple | None:
+            """The transport of grasp ``T`` (turned by ``U`` about a symmetric source's axis): the
+            primitive from the lift to above the goal (where the robot looks at the source in its
+            hand), for the first reachable turn of the goal."""
             T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T
             for yaw, M in turns:
-                T_goal = M @ T
+                T_goal = M @ invert_T(U) @ T
                 T_above = make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal
                 vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
                 poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], cfg.approach.waypoint_spacing)
@@ -496,8 +554,11 @@ class Executor:
                     # (no reconfiguration check: the source is in the air, and pouring turns the
                     # wrist close to its limits)
                     q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted)
-                    sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1])
+                    q_goal = sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1])
                 except VilError:
+                    continue
+                if arm_transport.first_collision(np.vstack([q, q_goal])) >= 0:
+                    counts["arm_collision_transport"] += 1
                     continue
                 return yaw, T_goal, poses, q
             return None
@@ -514,7 +575,7 @@ class Executor:
             except VilError:
                 counts["grasp_unreachable"] += 1
                 continue
-            path, q_plan, n_options = None, None, 0
+            path, q_plan, n_options, arm_hit = None, None, 0, False
             for option in approach_paths(T_now, T, primitive[:-1], obstacles, cfg.approach):
                 if n_options == cfg.approach_options:
                     break
@@ -525,23 +586,27 @@ class Executor:
                     q_plan = sim.plan_hand_poses(self.side, [P for leg in legs for P in leg],
                                                  max_joint_step=cfg.max_joint_step)
                 except VilError:
+                    q_plan = None
+                    continue
+                if arm_scene.first_collision(q_plan) >= 0:
+                    arm_hit, q_plan = True, None
                     continue
                 path = option
                 break
             if path is None or q_plan is None:
-                counts["grasp_unreachable" if n_options else "no_free_approach"] += 1
+                counts["arm_collision" if arm_hit else "grasp_unreachable" if n_options else "no_free_approach"] += 1
                 continue
             # the joint trajectories planned here are the ones executed (IK again at execution
             # could pick another branch)
             q_approach, q_close, q_lift = np.split(q_plan, np.cumsum([len(leg) for leg in legs])[:-1])
-            tp = plan_transport(T, q_lift[-1])
+            tp = plan_transport(T, turned_by[k], q_lift[-1])
             if tp is None:
                 counts["goal_unreachable"] += 1
                 continue
             yaw, T_goal, transport, q_transport = tp
             T_grasp = T
             report.metrics["grasp_score"] = float(p[k]) if np.isfinite(p[k]) else None
-            report.metrics["grasp_descriptor_loss"] = float(tg.losses[k])
+            report.metrics["grasp_descriptor_loss"] = float(losses[k])
             report.metrics["approach"] = f"{path.kind}/{path.entry}"
             report.metrics["goal_yaw_deg"] = yaw
             break
@@ -594,7 +659,8 @@ class Executor:
             dt = cfg.transport_seconds / len(transport)
             sim.track_arm(self.side, q_transport, [dt] * len(transport))
             if cfg.locate_in_hand:
-                T_goal = self._correct_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, report)
+                axis = tg.T_world_canon[:3, 2] if round_source else None
+                T_goal = self._correct_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, report, axis)
             sim.execute_hand_poses(self.side, _line(sim.link_pose(f"{self.side}_palm"), T_goal, n),
                                    [cfg.final_seconds / n] * n)
         except VilError as e:

@@ -444,7 +444,7 @@ def compute_references(dem: Demonstration, rec: Reconstruction, source_field: Mi
                                      ViewEvidence(dem.source_cloud_tg, cam, table))
         fr_t = transfer_object_frame(target_field, canon_target_points, rec.target_points_tT,
                                      dataclasses.replace(tcfg, seed=seed + 1),
-                                     ViewEvidence(dem.target_cloud_tT, cam, table))
+                                     ViewEvidence(dem.target_cloud_tT, cam, table, upright=True))
         T_wcs = fr_s.T
         T_tk = invert_T(fr_t.T) @ T_kp
         T_sk = invert_T(dem.source_motion @ T_wcs) @ T_kp
