@@ -64,3 +64,20 @@ def test_check_place_good_and_bad() -> None:
     moving = still.copy()
     moving[0, 0, 3] += 0.03
     assert check_place(CUP, BOWL, resting, T_TABLE, moving).reason == "not_at_rest"
+
+
+def test_inner_footprint_of_rounded_boxes() -> None:
+    """Unseen containers (rounded boxes whose long walls have vertices only at the corners): the
+    opening is found on every side, and a mug set down in the middle is placed."""
+    from vil_app.pipeline.trial_scene import trial_instances
+    from vil_app.sim.rearrange import inner_footprint
+
+    for i in (0, 2):
+        mug, box = trial_instances("mug", "container", "test", i, ())
+        fp = inner_footprint(box)
+        half = box.mesh.extents[:2] / 2
+        assert np.all(fp[1] > 0.8 * half - 0.02) and np.all(-fp[0] > 0.8 * half - 0.02)
+        assert np.all(fp[1] < half) and np.all(-fp[0] < half)
+        T_box = make_T(t=[0.6, 0.1, 0.75])
+        assert check_place(mug, box, make_T(t=[0.6, 0.1, 0.762]), T_box).success
+        assert not check_place(mug, box, make_T(t=[0.6 + half[0], 0.1, 0.762]), T_box).success

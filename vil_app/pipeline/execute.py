@@ -11,6 +11,7 @@ closing, task motion, release -> grasp and rearrangement checks.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections import Counter
@@ -27,6 +28,8 @@ from vil_app.geometry.se3 import invert_T, make_T, remove_twist, rotation_angle_
 from vil_app.io import atomic_write_text
 from vil_app.motion.approach import ApproachConfig
 from vil_app.motion.arm_collision import ArmCheckConfig
+from vil_app.motion.ik import IKConfig
+from vil_app.pipeline.target_completion import TargetCompletionConfig, complete_target
 from vil_app.rendering.noise import DepthNoise, apply_depth_noise
 
 
@@ -69,6 +72,9 @@ class ExecuteConfig:
     """Cartesian waypoints of the final approach (pre-grasp -> grasp) and of the lift."""
     keyframe: str = "ready"
     """The robot's configuration at the start of a trial (hands raised, clear of the objects)."""
+    reach_check_restarts: int = 15
+    """IK restarts of the first check of a grasp pose (a full IK gives up after 40: on a trial
+    where 16 grasps were out of reach, planning took 81 s)."""
     approach_options: int = 6
     """Free approach paths tried per grasp (in the planner's order) until IK follows one."""
     max_joint_step: float = 1.0
@@ -115,6 +121,8 @@ class ExecuteConfig:
     register_frames: bool = True
     """Refine the object-frame transfers by ICP onto the completed and observed clouds."""
     completion_points: int = 1500
+    target_completion: TargetCompletionConfig = field(default_factory=TargetCompletionConfig)
+    """How the target is completed: MIMO, or the canonical shape fitted where MIMO fails."""
     record_every_steps: int = 20
     """Log the robot and objects to the recording every this many physics steps."""
 
@@ -409,7 +417,6 @@ class Executor:
             transfer_grasps,
             transfer_object_frame,
         )
-        from vil_app.mimo.field import complete_cloud
         from vil_app.mimo.transfer import RegistrationConfig, ViewEvidence
         from vil_app.motion.vmp import ViaPoint
         from vil_app.pipeline.trial_scene import make_trial_scene, trial_instances
@@ -442,7 +449,10 @@ class Executor:
         if self.rec is not None:
             logger = _EpisodeLogger(self.rec, sim, cfg.record_every_steps, self.t_offset, self.side)
             sim.step_callbacks.append(logger)
-        sim.settle(1.5 if scene.settle_with_physics else 0.3)
+        if scene.settle_with_physics:  # dropped in a random orientation: wait until it lies still
+            report.metrics["settled"] = sim.settle_until_rest(1.0, 5.0)
+        else:
+            sim.settle(0.3)
         sim.look_at(np.array([0.6, -0.08, sim.table_top]))
         sim.settle(0.5)
         lap("scene")
@@ -456,9 +466,18 @@ class Executor:
         src_partial, tgt_partial = self._assign_roles(obs.clouds)
         lap("perception")
 
-        src_mesh = self.source_field.reconstruct(src_partial)
-        src_cloud = np.asarray(trimesh.sample.sample_surface(src_mesh, cfg.completion_points, seed=index)[0])
-        tgt_cloud = complete_cloud(self.target_field, tgt_partial, cfg.completion_points, seed=index + 1)
+        try:
+            src_mesh = self.source_field.reconstruct(src_partial)
+            src_cloud = np.asarray(trimesh.sample.sample_surface(src_mesh, cfg.completion_points, seed=index)[0])
+            tgt_done = complete_target(self.target_field, skill.placement.target_cloud, tgt_partial,
+                                       obs.table.normal, obs.table.offset, cfg.completion_points, index + 1,
+                                       cfg.target_completion)
+            tgt_cloud = tgt_done.points
+            report.metrics["target_completion"] = tgt_done.method
+        except VilError as e:  # a field that finds nothing in the view: this trial fails, the run goes on
+            report.reason = "reconstruction_failed"
+            report.metrics["error"] = str(e)
+            return self._finish(report, sim)
         lap("reconstruction")
         if self.rec is not None:
             from vil_app.viz.core import log_points
@@ -525,16 +544,19 @@ class Executor:
         # carrying the source, the arm must clear the target (the source moves with the hand)
         arm_transport = self._arm_checker(sim, np.vstack([tgt_cloud, tgt_partial]), obs.table)
         xs_a = np.linspace(1.0, gp, cfg.approach_waypoints + 1)[1:]
-        tgt_frame = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg,
-                                          ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane, upright=True))
+        if tgt_done.T_world_canon is None:
+            T_world_tgt = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg,
+                                                ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane, upright=True)).T
+        else:
+            T_world_tgt = tgt_done.T_world_canon
         plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
-                              tg.T_world_canon, tgt_frame.T, tcfg)
+                              tg.T_world_canon, T_world_tgt, tcfg)
         # an unreachable goal is turned about the target's axis where the target is symmetric
         # under that turn (a bowl: any yaw; a box: 180 deg)
         from vil_app.grasping.inference import symmetric_yaws, turn_about_axis
 
-        yaws = [0.0] + symmetric_yaws(tgt_cloud, tgt_frame.T, cfg.goal_yaws_deg, seed=index)
-        turns = [(yaw, turn_about_axis(tgt_frame.T, yaw) @ plan.T_move) for yaw in yaws]
+        yaws = [0.0] + symmetric_yaws(tgt_cloud, T_world_tgt, cfg.goal_yaws_deg, seed=index)
+        turns = [(yaw, turn_about_axis(T_world_tgt, yaw) @ plan.T_move) for yaw in yaws]
         lap("placement")
 
         n = cfg.straight_line_steps
@@ -565,13 +587,14 @@ class Executor:
 
         T_grasp, path = None, None
         counts = Counter()
+        reach_ik = dataclasses.replace(IKConfig(), restarts=cfg.reach_check_restarts)
         for k in order:
             T = T_cands[k]
             T_hover = hover_pose(T, cfg.approach)
             primitive = [P @ off for P in vmp.adapt(start=T_now @ inv_off,
                                                     via_points=[ViaPoint(gp, T_hover @ inv_off)]).rollout(xs_a)]
             try:  # the grasp pose itself first: cheap, and most unreachable grasps fail here
-                sim.plan_hand_poses(self.side, [T])
+                sim.plan_hand_poses(self.side, [T], ik_cfg=reach_ik)
             except VilError:
                 counts["grasp_unreachable"] += 1
                 continue

@@ -68,6 +68,7 @@ from vil_app.perception.config import PerceptionConfig
 from vil_app.perception.demonstration import Demonstration
 from vil_app.pipeline.skill import SKILL_FORMAT_VERSION, PlacementReference, Skill
 from vil_app.pipeline.stages import Stage, StageRecord, fingerprint, run_stage
+from vil_app.pipeline.target_completion import TargetCompletionConfig, complete_target
 from vil_app.sim.grasp_trial import (
     GraspTrialConfig,
     GraspTrialResult,
@@ -91,6 +92,9 @@ class ReconstructionConfig:
 
     n_points: int = 1500  # points sampled on each reconstruction (P_r) and on the canonical objects
     mise: MiseConfig = field(default_factory=MiseConfig)
+    target: TargetCompletionConfig = field(default_factory=TargetCompletionConfig)
+    """The target: MIMO, or its category's canonical shape fitted to the view where MIMO fails
+    (``pipeline.target_completion``; the same rule as execute's)."""
 
 
 @dataclass(frozen=True)
@@ -201,19 +205,24 @@ class Reconstruction:
     source_points_tT: np.ndarray
     target_points_tT: np.ndarray
     seconds: float = 0.0
+    target_method: str = "mimo"
+    """How the target was completed: 'mimo' or 'template' (``pipeline.target_completion``)."""
+    T_world_canon_target: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    """The canonical target frame placed by the template fit (NaN: transferred with MIMO)."""
 
     def save(self, d: Path) -> None:
         self.source_mesh.export(d / "source_mesh.ply")
         self.target_mesh.export(d / "target_mesh.ply")
         atomic_save_npz(d / "points.npz", source_tg=self.source_points_tg, source_tT=self.source_points_tT,
-                        target_tT=self.target_points_tT, seconds=np.float64(self.seconds))
+                        target_tT=self.target_points_tT, seconds=np.float64(self.seconds),
+                        target_method=np.array(self.target_method), T_world_canon_target=self.T_world_canon_target)
 
     @classmethod
     def load(cls, d: Path) -> Reconstruction:
         with np.load(d / "points.npz") as z:
             return cls(_load_mesh(d / "source_mesh.ply"), _load_mesh(d / "target_mesh.ply"),
                        np.array(z["source_tg"]), np.array(z["source_tT"]), np.array(z["target_tT"]),
-                       float(z["seconds"]))
+                       float(z["seconds"]), str(z["target_method"]), np.array(z["T_world_canon_target"]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -398,20 +407,27 @@ def placement_query_points(cfg: PlacementConfig, seed: int) -> np.ndarray:
 
 
 def reconstruct_demo(dem: Demonstration, source_field: MimoField, target_field: MimoField,
-                     cfg: ReconstructionConfig, seed: int) -> Reconstruction:
-    """MISE reconstructions of the demo source (t_g) and target (t_T) with their P_r clouds."""
+                     cfg: ReconstructionConfig, seed: int, canon_target: Any = None) -> Reconstruction:
+    """MISE reconstructions of the demo source (t_g) and target (t_T) with their P_r clouds (the
+    target by ``complete_target``: MIMO, or ``canon_target``'s shape fitted where MIMO fails)."""
     t0 = time.perf_counter()
     src_mesh = source_field.reconstruct(dem.source_cloud_tg, cfg.mise)
-    tgt_mesh = target_field.reconstruct(dem.target_cloud_tT, cfg.mise)
+    n = dem.T_world_table[:3, 2]
+    canon_pts = canonical_cloud(canon_target.mesh, cfg.n_points, seed + 1) if canon_target is not None else None
+    tgt_cfg = cfg.target if canon_target is not None else dataclasses.replace(cfg.target, mode="mimo")
+    tgt = complete_target(target_field, canon_pts, dem.target_cloud_tT, n, float(-n @ dem.T_world_table[:3, 3]),
+                          cfg.n_points, seed + 1, tgt_cfg, cfg.mise,
+                          canon_target.mesh if canon_target is not None else None)
+    tgt_mesh = tgt.mesh
     for name, m in (("source", src_mesh), ("target", tgt_mesh)):
         if len(m.faces) == 0:
             raise VilError(f"MIMO reconstructed an empty {name} surface from {len(getattr(dem, name + '_cloud_tg'))} "
                            "points; is the object segmented? (check demo/objects in the recording)", stage="reconstruction")
     ps, _ = trimesh.sample.sample_surface(src_mesh, cfg.n_points, seed=seed)
-    pt, _ = trimesh.sample.sample_surface(tgt_mesh, cfg.n_points, seed=seed + 1)
     ps = np.asarray(ps, dtype=np.float64)
     src_tT = (dem.source_motion[:3, :3] @ ps.T).T + dem.source_motion[:3, 3]
-    return Reconstruction(src_mesh, tgt_mesh, ps, src_tT, np.asarray(pt, dtype=np.float64), time.perf_counter() - t0)
+    T_ct = tgt.T_world_canon if tgt.T_world_canon is not None else np.full((4, 4), np.nan)
+    return Reconstruction(src_mesh, tgt_mesh, ps, src_tT, tgt.points, time.perf_counter() - t0, tgt.method, T_ct)
 
 
 def canonical_cloud(mesh: trimesh.Trimesh, n: int, seed: int) -> np.ndarray:
@@ -442,13 +458,17 @@ def compute_references(dem: Demonstration, rec: Reconstruction, source_field: Mi
         table = np.append(n, -n @ dem.T_world_table[:3, 3])
         fr_s = transfer_object_frame(source_field, canon_source_points, rec.source_points_tg, tcfg,
                                      ViewEvidence(dem.source_cloud_tg, cam, table))
-        fr_t = transfer_object_frame(target_field, canon_target_points, rec.target_points_tT,
-                                     dataclasses.replace(tcfg, seed=seed + 1),
-                                     ViewEvidence(dem.target_cloud_tT, cam, table, upright=True))
+        if np.isfinite(rec.T_world_canon_target).all():  # the template fit placed the target's frame
+            T_wct, loss_t = rec.T_world_canon_target, float("nan")
+        else:
+            fr_t = transfer_object_frame(target_field, canon_target_points, rec.target_points_tT,
+                                         dataclasses.replace(tcfg, seed=seed + 1),
+                                         ViewEvidence(dem.target_cloud_tT, cam, table, upright=True))
+            T_wct, loss_t = fr_t.T, fr_t.loss
         T_wcs = fr_s.T
-        T_tk = invert_T(fr_t.T) @ T_kp
+        T_tk = invert_T(T_wct) @ T_kp
         T_sk = invert_T(dem.source_motion @ T_wcs) @ T_kp
-        losses = np.array([fr_t.loss, fr_s.loss])
+        losses = np.array([loss_t, fr_s.loss])
     elif pc.method == "keypoint":
         on_t = transfer_pose(target_field, rec.target_points_tT, T_kp, X_p, canon_target_points,
                              n_starts=pc.n_starts, iters=pc.iters, seed=seed)
@@ -660,7 +680,7 @@ def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out
             k_rec = fingerprint("reconstruction", k_perc, cfg.reconstruction, wfp[src_cat], wfp[tgt_cat], seed)
             r = run_stage(Stage(f"reconstruction_{i}",
                                 lambda dem=dem: reconstruct_demo(dem, field_of(src_cat), field_of(tgt_cat),
-                                                                 cfg.reconstruction, seed),
+                                                                 cfg.reconstruction, seed, canon_tgt),
                                 lambda r, d: r.save(d), Reconstruction.load,
                                 lambda r: {"source faces": len(r.source_mesh.faces), "target faces": len(r.target_mesh.faces)}),
                           stages_dir, k_rec, force, records)

@@ -72,17 +72,22 @@ def rim_radius(obj: ObjectInstance, band: float = 0.01) -> float:
 
 
 def inner_footprint(obj: ObjectInstance, band: float = 0.01) -> np.ndarray:
-    """Axis-aligned inner opening of a container in its frame ``[[xmin, ymin], [xmax, ymax]]``
-    from the top-band vertices closest to the axis in +-x and +-y."""
-    v = np.asarray(obj.mesh.vertices)
-    top = v[v[:, 2] > obj.mesh.bounds[1, 2] - band]
-    x_in = top[np.abs(top[:, 1]) < np.abs(top[:, 0])]
-    y_in = top[np.abs(top[:, 0]) <= np.abs(top[:, 1])]
-    xmax = float(np.min(x_in[x_in[:, 0] > 0, 0])) if np.any(x_in[:, 0] > 0) else 0.0
-    xmin = float(np.max(x_in[x_in[:, 0] < 0, 0])) if np.any(x_in[:, 0] < 0) else 0.0
-    ymax = float(np.min(y_in[y_in[:, 1] > 0, 1])) if np.any(y_in[:, 1] > 0) else 0.0
-    ymin = float(np.max(y_in[y_in[:, 1] < 0, 1])) if np.any(y_in[:, 1] < 0) else 0.0
-    return np.array([[xmin, ymin], [xmax, ymax]])
+    """Axis-aligned inner opening of a container in its frame ``[[xmin, ymin], [xmax, ymax]]``:
+    rays from the axis, ``band`` below the rim, to the inner walls along +-x and +-y.
+    (The nearest top-band vertices used before missed the long walls of a rounded box, whose
+    only vertices there sit at the corners, and gave an opening of zero width.)"""
+    import open3d as o3d
+
+    mesh = obj.mesh
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)))
+    z = float(mesh.bounds[1, 2]) - band
+    dirs = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
+    rays = np.hstack([np.tile([0.0, 0.0, z], (4, 1)), dirs]).astype(np.float32)
+    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+    t = np.where(np.isfinite(t), t, 0.0)  # no wall that way: an opening of zero width there
+    return np.array([[-t[1], -t[3]], [t[0], t[2]]])
 
 
 def _depth_inside(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:

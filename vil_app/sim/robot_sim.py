@@ -159,6 +159,34 @@ class RobotSim:
     def settle(self, seconds: float = 0.5) -> None:
         self.step(round(seconds / self.dt))
 
+    def settle_until_rest(self, min_seconds: float = 0.5, max_seconds: float = 5.0, speed: float = 0.005,
+                          spin: float = 0.05, rolling_damping: float = 2.0) -> bool:
+        """Let dropped objects come to rest: step until every object moves slower than ``speed``
+        (m/s) and turns slower than ``spin`` (rad/s), at least ``min_seconds`` and at most
+        ``max_seconds``; returns whether they rest. Meanwhile their angular damping is
+        ``rolling_damping`` (1/s), a stand-in for the rolling resistance PhysX does not model:
+        without it a bottle dropped on its side rolled on at constant speed, 0.4-0.9 m and off
+        the table, in 4 of 4 arbitrary-pose pour_bottle trials. It is restored afterwards."""
+        from vil_app.sim.scene import rigid_body
+
+        bodies = [rigid_body(entity) for _, entity in self.objects.values()]
+        before = [b.get_angular_damping() for b in bodies]
+        for b in bodies:
+            b.set_angular_damping(rolling_damping)
+        try:
+            self.settle(min_seconds)
+            t = min_seconds
+            while not all(np.linalg.norm(b.get_linear_velocity()) < speed and np.linalg.norm(b.get_angular_velocity()) < spin
+                          for b in bodies):
+                if t >= max_seconds:
+                    return False
+                self.settle(0.1)
+                t += 0.1
+            return True
+        finally:
+            for b, d in zip(bodies, before):
+                b.set_angular_damping(d)
+
     # ---- kinematics ------------------------------------------------------------------------
     def arm(self, side: str) -> ArmKinematics:
         if side not in self.kinematics:
