@@ -9,7 +9,9 @@ subprocess: scripts that build scenes need an ``if __name__ == "__main__":`` gua
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,7 +84,9 @@ def cached_mesh_file(mesh: trimesh.Trimesh) -> Path:
     """The mesh written once to ``cache_dir("coacd")/<hash>.obj`` (CoACD's cache sits beside it)."""
     path = cache_dir("coacd") / f"{mesh_hash(mesh)}.obj"
     if not path.exists():
-        tmp = path.with_suffix(".tmp.obj")
+        # a name of this process's own: two processes (learn's workers, a benchmark beside a run)
+        # writing one temporary file left a truncated mesh, and CoACD failed on it
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.obj")
         mesh.export(tmp)
         tmp.replace(path)
     return path
@@ -137,7 +141,15 @@ def add_mesh_actor(
     b.set_initial_pose(pose_from_T(T_world_obj))
     if kinematic:
         b.set_physx_body_type("kinematic")
-    entity = b.build(name=name)
+    # the CoACD decomposition runs (and is cached beside the mesh file) when the body is built;
+    # two processes decomposing one mesh at once both write that cache, and both segfaulted in
+    # libsapien reading it (two executes started together): one process at a time per mesh
+    with open(path + ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            entity = b.build(name=name)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
     return entity
 
 
