@@ -27,12 +27,15 @@ def _forearm_contact(sim: RobotSim, name: str) -> bool:
     return False
 
 
-def test_sphere_cover_matches_the_simulated_forearm() -> None:
+def _right_arm() -> tuple[RobotSim, ArmSpheres, np.ndarray, np.ndarray]:
+    """A robot scene, the right arm's sphere cover, its joint values now and the base pose."""
     sim = RobotSim()
-    arm = sim.arm("right")
-    spheres = ArmSpheres(arm, str(sim.robot.urdf_path))
-    q = sim.chain_q("right")
-    T_wb = sim.link_pose("platform")
+    spheres = ArmSpheres(sim.arm("right"), str(sim.robot.urdf_path))
+    return sim, spheres, sim.chain_q("right"), sim.link_pose("platform")
+
+
+def test_sphere_cover_matches_the_simulated_forearm() -> None:
+    sim, spheres, q, T_wb = _right_arm()
     # the pinocchio geometry agrees with SAPIEN's link poses: the elbow's sphere sits at its link
     c_world = spheres.centres(q) @ T_wb[:3, :3].T + T_wb[:3, 3]
     assert np.min(np.linalg.norm(c_world - sim.link_pose("right_elbow")[:3, 3], axis=1)) < 1e-3
@@ -58,11 +61,7 @@ def test_sphere_cover_matches_the_simulated_forearm() -> None:
 
 
 def test_table_counts_only_beneath_the_arm() -> None:
-    sim = RobotSim()
-    arm = sim.arm("right")
-    spheres = ArmSpheres(arm, str(sim.robot.urdf_path))
-    q = sim.chain_q("right")
-    T_wb = sim.link_pose("platform")
+    sim, spheres, q, T_wb = _right_arm()
     z_elbow = float(sim.link_pose("right_elbow")[2, 3])
 
     def plane_at(z: float, over: bool):
@@ -73,7 +72,7 @@ def test_table_counts_only_beneath_the_arm() -> None:
     assert ArmPathChecker(spheres, T_wb, np.empty((0, 3)), plane_at(z_elbow - 0.3, True)).first_collision(q[None]) == -1
     # along a trajectory, the first configuration that dips into the table is flagged
     q_down = q.copy()
-    q_down[arm.joint_names.index("ArmR2_Sho1")] += 0.6
+    q_down[spheres.arm.joint_names.index("ArmR2_Sho1")] += 0.6
     lows = [float(np.min((spheres.centres(x) @ T_wb[:3, :3].T + T_wb[:3, 3])[:, 2] - spheres.radii)) for x in (q, q_down)]
     assert abs(lows[0] - lows[1]) > 0.02
     z_mid = 0.5 * (lows[0] + lows[1])

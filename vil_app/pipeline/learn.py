@@ -407,17 +407,18 @@ def placement_query_points(cfg: PlacementConfig, seed: int) -> np.ndarray:
 
 
 def reconstruct_demo(dem: Demonstration, source_field: MimoField, target_field: MimoField,
-                     cfg: ReconstructionConfig, seed: int, canon_target: Any = None) -> Reconstruction:
+                     cfg: ReconstructionConfig, seed: int,
+                     canon_target: tuple[np.ndarray, trimesh.Trimesh] | None = None) -> Reconstruction:
     """MISE reconstructions of the demo source (t_g) and target (t_T) with their P_r clouds (the
-    target by ``complete_target``: MIMO, or ``canon_target``'s shape fitted where MIMO fails)."""
+    target by ``complete_target``: MIMO, or the canonical target's shape, ``canon_target`` =
+    (its points, its mesh), fitted where MIMO fails)."""
     t0 = time.perf_counter()
     src_mesh = source_field.reconstruct(dem.source_cloud_tg, cfg.mise)
     n = dem.T_world_table[:3, 2]
-    canon_pts = canonical_cloud(canon_target.mesh, cfg.n_points, seed + 1) if canon_target is not None else None
+    canon_pts, canon_mesh = canon_target if canon_target is not None else (None, None)
     tgt_cfg = cfg.target if canon_target is not None else dataclasses.replace(cfg.target, mode="mimo")
     tgt = complete_target(target_field, canon_pts, dem.target_cloud_tT, n, float(-n @ dem.T_world_table[:3, 3]),
-                          cfg.n_points, seed + 1, tgt_cfg, cfg.mise,
-                          canon_target.mesh if canon_target is not None else None)
+                          cfg.n_points, seed + 1, tgt_cfg, cfg.mise, canon_mesh)
     tgt_mesh = tgt.mesh
     for name, m in (("source", src_mesh), ("target", tgt_mesh)):
         if len(m.faces) == 0:
@@ -680,7 +681,7 @@ def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out
             k_rec = fingerprint("reconstruction", k_perc, cfg.reconstruction, wfp[src_cat], wfp[tgt_cat], seed)
             r = run_stage(Stage(f"reconstruction_{i}",
                                 lambda dem=dem: reconstruct_demo(dem, field_of(src_cat), field_of(tgt_cat),
-                                                                 cfg.reconstruction, seed, canon_tgt),
+                                                                 cfg.reconstruction, seed, (P_ct, canon_tgt.mesh)),
                                 lambda r, d: r.save(d), Reconstruction.load,
                                 lambda r: {"source faces": len(r.source_mesh.faces), "target faces": len(r.target_mesh.faces)}),
                           stages_dir, k_rec, force, records)
