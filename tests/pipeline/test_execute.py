@@ -53,6 +53,10 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     assert "/execute/world/objects/source" in ents
     if t.reason != "segmentation_failed":  # the registered source frame and the feasibility check
         assert {"/grasping/source_frame", "/grasping/feasible", "/grasping/infeasible"} <= set(ents)
+    if t.reason not in ("segmentation_failed", "reconstruction_failed"):  # the target's frame and completion
+        assert t.metrics["target_completion"] in ("mimo", "template")
+        if "candidates_rejected" in t.metrics:  # planning got as far as the placement
+            assert {"/grasping/target_frame", "/grasping/target_completion"} <= set(ents)
     if "approach" in t.metrics:  # a grasp with a whole plan was chosen
         assert "/execute/world/planned" in ents
     if t.metrics.get("in_hand", "not_visible") != "not_visible":  # the held source was located

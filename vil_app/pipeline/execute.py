@@ -549,6 +549,15 @@ class Executor:
                                                 ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane, upright=True)).T
         else:
             T_world_tgt = tgt_done.T_world_canon
+        if self.rec is not None:
+            from vil_app.viz.rgbd import log_axes
+
+            # the target's frame, and whether MIMO or the fitted canonical shape completed it
+            log_axes(self.rec, "grasping/target_frame", T_world_tgt, 0.1)
+            self.rec.log("grasping/target_completion", _rr().TextLog(
+                f"target completed by {tgt_done.method} (seen points {tgt_done.unexplained_m * 100:.1f} cm "
+                "from the MIMO surface on average)" if np.isfinite(tgt_done.unexplained_m)
+                else f"target completed by {tgt_done.method} (MIMO found no surface)"))
         plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
                               tg.T_world_canon, T_world_tgt, tcfg)
         # an unreachable goal is turned about the target's axis where the target is symmetric
