@@ -64,3 +64,39 @@ def test_left_hand_mirror_grasp() -> None:
     # the side grasp is symmetric in hand x, so the mirrored left hand holds the cylinder too
     res = GraspTrialWorld(_cylinder(), GraspTrialConfig(side="left")).run(SIDE, seed=0)
     assert res.success, res.reason
+
+
+def test_on_table_the_object_rests_and_the_side_grasp_lifts_it() -> None:
+    from vil_app.sim.grasp_trial import GraspTrialConfig
+
+    obj = _cylinder()
+    world = GraspTrialWorld(obj, GraspTrialConfig(on_table=True))
+    assert abs(world.table_top - 0.6) < 1e-6  # the cylinder's base is at its frame's origin
+    res = world.run(SIDE, seed=0, record=True)
+    assert res.success, res.reason
+    tr = res.trace
+    assert tr is not None
+    # it stood on the table (gravity on) while the hand approached, then rose with the hand
+    z0 = tr.T_world_obj[0][2, 3]
+    assert abs(z0 - world.table_top) < 0.003
+    assert tr.T_world_obj[-1][2, 3] - z0 > 0.13
+
+
+def test_on_table_a_grasp_from_below_fails_that_holds_in_the_air() -> None:
+    from vil_app.geometry.se3 import invert_T, rotvec_to_matrix
+    from vil_app.sim.grasp_trial import GraspTrialConfig
+
+    obj = _cylinder()
+    R = rotvec_to_matrix(np.array([np.pi / 2, 0.0, 0.0]))  # lying: the axis along world y
+    T0 = make_T(R, [0.0, 0.0, 0.6])
+    # the palm under the lying cylinder's middle, approaching upwards (world +z), fingers along x
+    centre = (T0 @ np.array([0.0, 0.0, 0.075, 1.0]))[:3]
+    T_world_palm = make_T(np.column_stack([[0, 1.0, 0], [-1.0, 0, 0], [0, 0, 1.0]]), centre) @ invert_T(
+        make_T(t=[0.0, 0.02, 0.04]))
+    T_obj_hand = invert_T(T0) @ T_world_palm
+    floating = GraspTrialWorld(obj, GraspTrialConfig(), R)
+    assert floating.run(T_obj_hand, seed=0).success
+    on_table = GraspTrialWorld(obj, GraspTrialConfig(on_table=True), R)
+    assert abs(on_table.table_top - (0.6 - 0.03)) < 1e-3  # the lying cylinder's lowest point
+    res = on_table.run(T_obj_hand, seed=0)
+    assert not res.success and res.reason == "collision_at_approach"

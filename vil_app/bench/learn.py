@@ -89,12 +89,12 @@ def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int
     from vil_app.objects import get_category
     from vil_app.pipeline.learn import LearnConfig, mimo_weight_file
     from vil_app.pipeline.skill import Skill
-    from vil_app.sim.grasp_trial import GraspTrialConfig, run_grasp_trials
+    from vil_app.sim.grasp_trial import run_grasp_trials
 
     sk = Skill.load(skill_dir)
     cfg = LearnConfig(mimo_variant=sk.mimo_variant, mimo_weights_dir=weights_dir)
     field = load_field_file(mimo_weight_file(cfg, sk.source_category))
-    trial_cfg = dataclasses.replace(GraspTrialConfig(), side=sk.hand_side)
+    trial_cfg = dataclasses.replace(cfg.sim.grasp, side=sk.hand_side)
     hand = load_hand(side=sk.hand_side, thumb_preshape=trial_cfg.preshape_thumb)  # type: ignore[arg-type]
     want = demo_part(demo_dir)
     rng = np.random.default_rng(seed)

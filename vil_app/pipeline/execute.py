@@ -31,6 +31,7 @@ from vil_app.motion.arm_collision import ArmCheckConfig
 from vil_app.motion.ik import IKConfig
 from vil_app.pipeline.target_completion import TargetCompletionConfig, complete_target
 from vil_app.rendering.noise import DepthNoise, apply_depth_noise
+from vil_app.sim.grasp_trial import GraspCheckConfig, MeshGraspChecker
 
 
 @dataclass(frozen=True)
@@ -118,6 +119,9 @@ class ExecuteConfig:
     placement_transfer_iters: int = 0
     """Descriptor refinement of the placement keypoint frames (0: the demonstrated relation of
     the two registered object frames)."""
+    grasp_check: GraspCheckConfig = field(default_factory=GraspCheckConfig)
+    """Reachable candidates are first tried in simulation on the source's reconstruction (on a
+    table); those that drop it are tried last."""
     register_frames: bool = True
     """Refine the object-frame transfers by ICP onto the completed and observed clouds."""
     completion_points: int = 1500
@@ -597,7 +601,18 @@ class Executor:
         T_grasp, path = None, None
         counts = Counter()
         reach_ik = dataclasses.replace(IKConfig(), restarts=cfg.reach_check_restarts)
-        for k in order:
+        c_src = np.asarray(src_mesh.centroid)
+        z_table = float(c_src[2] - obs.table.height(c_src[None])[0] / obs.table.normal[2])  # under the source
+        checker = (MeshGraspChecker(src_mesh, cfg.grasp_check, self.side, z_table, seed=index)
+                   if cfg.grasp_check.enabled else None)
+        dropped: list[int] = []  # reachable, but they dropped the reconstruction: tried last
+
+        def candidate_order() -> Any:
+            yield from order
+            yield from list(dropped)
+
+        n_checked, held = 0, set()
+        for k in candidate_order():
             T = T_cands[k]
             T_hover = hover_pose(T, cfg.approach)
             primitive = [P @ off for P in vmp.adapt(start=T_now @ inv_off,
@@ -607,6 +622,14 @@ class Executor:
             except VilError:
                 counts["grasp_unreachable"] += 1
                 continue
+            if checker is not None and k not in dropped and n_checked < cfg.grasp_check.max_checks:
+                n_checked += 1
+                trial = checker.check(T, int(k))
+                if not trial.success:
+                    counts[f"sim_check:{trial.reason}"] += 1
+                    dropped.append(int(k))
+                    continue
+                held.add(int(k))
             path, q_plan, n_options, arm_hit = None, None, 0, False
             for option in approach_paths(T_now, T, primitive[:-1], obstacles, cfg.approach):
                 if n_options == cfg.approach_options:
@@ -641,8 +664,11 @@ class Executor:
             report.metrics["grasp_descriptor_loss"] = float(losses[k])
             report.metrics["approach"] = f"{path.kind}/{path.entry}"
             report.metrics["goal_yaw_deg"] = yaw
+            if checker is not None:
+                report.metrics["grasp_check"] = "held" if k in held else "dropped" if k in dropped else "not_checked"
             break
         report.metrics["candidates_rejected"] = dict(counts)
+        report.metrics["grasp_checks"] = n_checked
         lap("motion_planning")
         if T_grasp is None:
             report.reason = "unreachable"

@@ -1,10 +1,10 @@
 """Simulated grasp trials with the floating ARMAR-DE hand (ACRONYM / 6-DOF GraspNet style).
 
-The object floats with gravity off until the hand has closed, then gravity is switched on. We do
-not put it on a table: grasp candidates on the canonical object are tested from every approach
-direction (the learned grasp distribution is in the object frame), and a support surface would
-reject grasps from below for reasons that have nothing to do with the grasp. Reachability over a
-table is the execution stage's job (IK).
+Two set-ups: the object floats with gravity off until the hand has closed, then gravity is
+switched on (every approach direction can be tried: the evaluator's training data); or
+(``on_table``) it rests on a table with gravity on throughout, as the robot meets it: the fingers
+cannot curl under it and closing must pull it against the table's friction (learn's trials, and
+the check of candidate grasps on the reconstruction at execution, ``MeshGraspChecker``).
 
 Sequence: hand open (thumb pre-shaped) at a pre-grasp offset along -approach -> approach ->
 close -> gravity on ->
@@ -17,9 +17,12 @@ from __future__ import annotations
 import multiprocessing as mp
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import trimesh
 
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T, rotation_angle_deg, rotvec_to_matrix
@@ -29,6 +32,7 @@ from vil_app.sim.scene import (
     PhysicsConfig,
     T_from_pose,
     add_mesh_actor,
+    add_table,
     make_scene,
     pose_from_T,
     rigid_body,
@@ -67,6 +71,11 @@ class GraspTrialConfig:
     drift_translation: float = 0.02  # m
     drift_rotation_deg: float = 15.0
     object_height: float = 0.6  # world z of the floating object's frame
+    on_table: bool = False
+    """The object rests on a table (gravity on throughout, in the orientation given to the world)
+    instead of floating: closing then has to pull it against the table's friction, and the fingers
+    cannot curl under it; this is how the robot meets it (see ``GraspTrialWorld``)."""
+    rest_time: float = 0.25  # s the object settles on the table before the approach
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
 
@@ -112,10 +121,15 @@ class GraspTrialWorld:
     caches across teleports, which made re-used scenes give slightly different results for the
     same trial: a fresh scene makes a trial a pure function of (object, pose, config, seed)."""
 
-    def __init__(self, obj: ObjectInstance, cfg: GraspTrialConfig = GraspTrialConfig()) -> None:
+    def __init__(self, obj: ObjectInstance, cfg: GraspTrialConfig = GraspTrialConfig(),
+                 R_world_obj: np.ndarray | None = None) -> None:
+        """``R_world_obj``: the object's orientation (default: its own frame, z up); with
+        ``cfg.on_table`` the table's top touches its lowest point."""
         self.cfg = cfg
         self.obj = obj
-        self.T_world_obj0 = make_T(t=[0.0, 0.0, cfg.object_height])
+        R = np.eye(3) if R_world_obj is None else np.asarray(R_world_obj, dtype=np.float64)
+        self.T_world_obj0 = make_T(R, [0.0, 0.0, cfg.object_height])
+        self.table_top = float(cfg.object_height + np.min(np.asarray(obj.mesh.vertices) @ R[2]))
         self._build()
 
     def _build(self) -> None:
@@ -124,6 +138,9 @@ class GraspTrialWorld:
         self.hand = FloatingHand(self.scene, cfg.side, cfg.physics)
         self.actor = add_mesh_actor(self.scene, self.obj.mesh, "object", self.T_world_obj0, cfg.physics)
         self.body = rigid_body(self.actor)
+        if cfg.on_table:
+            # a slab whose top is at the object's lowest point, wide enough for any approach
+            add_table(self.scene, (0.0, 0.0), (1.0, 1.0, self.table_top), cfg.physics)
         self.dt = self.scene.get_timestep()
 
     # ---- helpers -------------------------------------------------------------------------
@@ -150,12 +167,19 @@ class GraspTrialWorld:
         T_obj_hand = np.asarray(T_obj_hand, dtype=np.float64)
         if T_obj_hand.shape != (4, 4):
             raise VilError(f"T_obj_hand must be 4x4, got {T_obj_hand.shape}")
-        T_world_grasp = self.T_world_obj0 @ T_obj_hand
         self._build()
         self.actor.set_pose(pose_from_T(self.T_world_obj0))
         self.body.set_linear_velocity(np.zeros(3))
         self.body.set_angular_velocity(np.zeros(3))
-        self.body.set_disable_gravity(True)
+        self.body.set_disable_gravity(not cfg.on_table)
+        T_world_obj_start = self.T_world_obj0
+        if cfg.on_table:
+            # the hand is placed out of the way while the object comes to rest
+            self.hand.reset(make_T(t=[0.0, 0.0, cfg.object_height + 2.0]), np.zeros(6))
+            for _ in range(max(1, round(cfg.rest_time / self.dt))):
+                self.scene.step()
+            T_world_obj_start = self._T_obj()
+        T_world_grasp = T_world_obj_start @ T_obj_hand
         pre = np.array([0.0, 0.0, -cfg.pregrasp_offset, 0.0, 0.0, 0.0])
         self.hand.reset(T_world_grasp, pre)
         self.hand.fingers.set(cfg.preshape_fingers, cfg.preshape_thumb)
@@ -203,7 +227,7 @@ class GraspTrialWorld:
             self.hand.set_float_target(pre * (1.0 - s))
             step(1, "approach")
         step(int(0.05 / self.dt), "approach")
-        moved = np.linalg.norm(self._T_obj()[:3, 3] - self.T_world_obj0[:3, 3])
+        moved = np.linalg.norm(self._T_obj()[:3, 3] - T_world_obj_start[:3, 3])
         if moved > cfg.approach_move_tol:
             return finish("collision_at_approach")
 
@@ -332,3 +356,55 @@ def run_grasp_trials(
         for i, res in pool.imap_unordered(_worker_run, jobs, chunksize=max(1, len(jobs) // (4 * workers))):
             out[i] = res
     return [r for r in out if r is not None]
+
+
+@dataclass(frozen=True)
+class GraspCheckConfig:
+    """Grasp trials at execution: candidate grasps tried on the source's reconstruction, resting
+    on a table as the source does, before the robot commits to one (see ``MeshGraspChecker``)."""
+
+    enabled: bool = True
+    max_checks: int = 10
+    """Trials per execution trial at most (about 0.3 s each on one core); candidates beyond are
+    not checked."""
+    base_cut: float = 0.008
+    """m above the mesh's lowest point where its base is cut flat, if that is above the table."""
+    trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
+
+
+class MeshGraspChecker:
+    """Grasp trials of world-frame palm poses on a world-frame mesh (a reconstruction) standing
+    on a table. The learned grasps were tried on the canonical object; on another instance,
+    transferred by MIMO, the same grasp can sit at the very top of a heavy bottle, where the
+    fingers slide off as the hand lifts: in 3 of 3 such failures on the robot the floating-hand
+    trial held and the on-table one did not.
+
+    A reconstruction's underside is rounded (the camera never sees it), and a bottle completed
+    that way fell over within 0.3 s of being set on the table: the mesh is cut flat at the table
+    (or ``base_cut`` above its lowest point where it ends above the table) and capped. The
+    collision geometry is prepared on the first check."""
+
+    def __init__(self, mesh_world: "trimesh.Trimesh", cfg: GraspCheckConfig, side: str, table_height: float,
+                 seed: int = 0) -> None:
+        import dataclasses
+
+        import trimesh
+
+        z_cut = max(float(mesh_world.bounds[0][2]) + cfg.base_cut, table_height)
+        lo, hi = mesh_world.bounds
+        keep = trimesh.creation.box(bounds=[[lo[0] - 0.01, lo[1] - 0.01, z_cut], [hi[0] + 0.01, hi[1] + 0.01, hi[2] + 0.01]])
+        cut = trimesh.boolean.intersection([mesh_world, keep], engine="manifold")
+        if len(cut.faces) == 0 or not cut.is_watertight:
+            raise VilError(f"the reconstruction cannot be cut at the table (z = {z_cut:.3f} m) into a closed mesh")
+        lo, hi = cut.bounds
+        self.T_world_ref = make_T(t=[(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+        cut.apply_translation(-self.T_world_ref[:3, 3])
+        self.obj = ObjectInstance("reconstruction", "reconstruction", cut, {})
+        self.trial_cfg = dataclasses.replace(cfg.trial, side=side, on_table=True)
+        self.seed = seed
+        self._world: GraspTrialWorld | None = None
+
+    def check(self, T_world_palm: np.ndarray, index: int) -> GraspTrialResult:
+        if self._world is None:
+            self._world = GraspTrialWorld(self.obj, self.trial_cfg)
+        return self._world.run(invert_T(self.T_world_ref) @ T_world_palm, trial_seed(self.seed, index))

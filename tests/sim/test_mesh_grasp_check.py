@@ -1,0 +1,49 @@
+"""Grasp checks at execution on a world-frame mesh (a reconstruction) standing on a table."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from vil_app.geometry.se3 import make_T
+from vil_app.sim.grasp_trial import GraspCheckConfig, GraspTrialConfig, MeshGraspChecker
+from vil_app.sim.scene import PhysicsConfig
+
+# a light (170 g) capsule: the side grasp holds it with a wide margin, so the test is about the
+# set-up (cut, table, world frame), not about a grasp at the edge of slipping
+LIGHT = GraspCheckConfig(trial=GraspTrialConfig(on_table=True, physics=PhysicsConfig(object_density=400.0)))
+
+# a side grasp of an upright cylinder of radius 3 cm (see test_grasp_trial_cylinder.SIDE), in the
+# cylinder's frame (base at the origin)
+SIDE = make_T(np.column_stack([[0, 0, -1.0], [0, 1.0, 0], [1.0, 0, 0]]), [0.0, 0.0, 0.07]) @ np.linalg.inv(
+    make_T(t=[0.0, 0.02, 0.04]))
+
+
+def _capsule_in_world(x: float, y: float, table: float) -> trimesh.Trimesh:
+    """An upright capsule (rounded underside, like a one-view reconstruction) resting on the table."""
+    m = trimesh.creation.capsule(height=0.11, radius=0.03, count=[24, 24])
+    m.apply_translation([x, y, table + 0.085])  # its lowest point on the table
+    return m
+
+
+def test_rounded_underside_is_cut_flat_and_the_side_grasp_holds() -> None:
+    table = 0.75
+    mesh = _capsule_in_world(0.55, -0.2, table)
+    checker = MeshGraspChecker(mesh, LIGHT, "right", table)
+    base = checker.obj.mesh
+    assert base.is_watertight and abs(base.bounds[0][2]) < 1e-6
+    down = base.face_normals[:, 2] < -0.99
+    assert base.area_faces[down].sum() > 0.8 * np.pi * 0.02**2  # a flat disc to stand on
+    # the capsule's frame in the world: its axis at (0.55, -0.2), the cut base 8 mm above its lowest point
+    T_world_base = make_T(t=[0.55, -0.2, table + 0.008])
+    held = checker.check(T_world_base @ SIDE, 0)
+    assert held.success, held.reason
+    beside = checker.check(T_world_base @ SIDE @ make_T(t=[0.12, 0.0, 0.0]), 1)
+    assert not beside.success and beside.reason == "no_contact"
+
+
+def test_a_mesh_through_the_table_is_cut_at_the_table() -> None:
+    mesh = _capsule_in_world(0.5, 0.0, 0.74)  # 1 cm below the table top at 0.75
+    checker = MeshGraspChecker(mesh, GraspCheckConfig(), "right", 0.75)
+    assert abs(checker.T_world_ref[2, 3] - 0.75) < 1e-6
+    assert abs(checker.obj.mesh.bounds[1][2] - (0.74 + 0.17 - 0.75)) < 1e-3
