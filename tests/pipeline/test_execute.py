@@ -50,7 +50,7 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     if "grasp_checks" in t.metrics:  # reachable candidates were tried on the reconstruction first
         assert 0 <= t.metrics["grasp_checks"] <= cfg.grasp_check.max_checks
         if "approach" in t.metrics:
-            assert t.metrics["grasp_check"] in ("held", "dropped", "not_checked")
+            assert t.metrics["grasp_check"] in ("held", "lifted", "dropped", "not_checked")
     data = json.loads((tmp_path / "run" / "report.json").read_text())
     assert data["trials"][0]["reason"] == t.reason
     ents = read_entity_paths(tmp_path / "run" / "execute.rrd")

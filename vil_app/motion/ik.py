@@ -9,6 +9,9 @@ in the robot's base frame (the platform, after the holonomic base joints).
 
 from __future__ import annotations
 
+
+import math
+
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +44,10 @@ class IKConfig:
     rot_weight: float = 0.3  # metres per radian when mixing errors
     near_restarts: int = 10  # the first restarts perturb the seed (rad std below) instead of drawing anew
     near_sigma: float = 0.3
+    stall_every: int = 20
+    stall_ratio: float = 0.9
+    """A start is given up when its error fell by less than 10 % over the last ``stall_every``
+    iterations (it converges to a pose out of reach or against the joint limits)."""
 
 
 @dataclass(frozen=True)
@@ -96,23 +103,34 @@ class ArmKinematics:
         return rng.uniform(self.lower, self.upper)
 
     def _solve_from(self, T_target: pin.SE3, q0: np.ndarray, cfg: IKConfig) -> tuple[np.ndarray, float, float, int]:
+        # written for speed: one planning trial runs ~8000 of these solves (~1M iterations), and
+        # NumPy's per-call overhead (eye, clip, solve) was most of the time
         q = np.clip(q0, self.lower, self.upper)
-        W = np.diag([1.0, 1.0, 1.0, cfg.rot_weight, cfg.rot_weight, cfg.rot_weight])
+        w = np.array([1.0, 1.0, 1.0, cfg.rot_weight, cfg.rot_weight, cfg.rot_weight])
+        reg = cfg.damping * np.eye(6)
+        lower, upper = self.lower, self.upper
+        model, data, fid = self.model, self.data, self.frame_id
+        rot_tol = np.radians(cfg.rot_tolerance_deg)
+        checkpoint = np.inf
         it = 0
         for it in range(1, cfg.max_iterations + 1):
-            pin.framesForwardKinematics(self.model, self.data, q)
-            cur = self.data.oMf[self.frame_id]
-            err = pin.log6(cur.actInv(T_target)).vector  # in the palm frame
-            pos_err = float(np.linalg.norm(cur.rotation @ err[:3]))
-            rot_err = float(np.degrees(np.linalg.norm(err[3:])))
-            if pos_err < cfg.pos_tolerance and rot_err < cfg.rot_tolerance_deg:
+            pin.framesForwardKinematics(model, data, q)
+            cur = data.oMf[fid]
+            M = cur.actInv(T_target)
+            err = pin.log6(M).vector  # in the palm frame
+            pos_err = math.sqrt(float(err[:3] @ err[:3]))  # (a rotation keeps the norm)
+            rot_err = math.sqrt(float(err[3:] @ err[3:]))
+            if pos_err < cfg.pos_tolerance and rot_err < rot_tol:
                 break
-            J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
-            J = pin.Jlog6(cur.actInv(T_target).inverse()) @ J
-            Jw = W @ J
-            ew = W @ err
-            dq = Jw.T @ np.linalg.solve(Jw @ Jw.T + cfg.damping * np.eye(6), ew)
-            q = np.clip(q + cfg.step * dq, self.lower, self.upper)
+            if it % cfg.stall_every == 0:  # out of reach: the error stops falling long before the limit
+                score = pos_err + cfg.rot_weight * rot_err
+                if score > cfg.stall_ratio * checkpoint:
+                    break
+                checkpoint = score
+            J = pin.Jlog6(M.inverse()) @ pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
+            Jw = J * w[:, None]
+            dq = Jw.T @ np.linalg.solve(Jw @ Jw.T + reg, err * w)
+            q = np.minimum(np.maximum(q + cfg.step * dq, lower), upper)
         T = self.fk(q)
         pos_err = float(np.linalg.norm(T[:3, 3] - T_target.translation))
         rot_err = float(rotation_angle_deg(T[:3, :3], T_target.rotation))

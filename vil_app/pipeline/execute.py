@@ -35,6 +35,25 @@ from vil_app.sim.grasp_trial import GraspCheckConfig, MeshGraspChecker
 
 
 @dataclass(frozen=True)
+class PlaceConfig:
+    """How a placed source is set down (as in learn's rearrangement trials, sim.rearrange)."""
+
+    max_descent: float = 0.03
+    """m the hand may go below the goal looking for contact."""
+    descent_step: float = 0.003
+    descent_step_seconds: float = 0.05
+    press: float = 0.01
+    """m further down after the first contact (sets a source that tilted in the hand flat)."""
+    settle_before_release: float = 0.3
+    release_seconds: float = 0.5
+    retreat: float = 0.08
+    """m back along the hand's approach axis after opening."""
+    retreat_seconds: float = 0.6
+    rest_seconds: float = 1.0
+    """The source's motion over this time after the retreat decides whether it rests."""
+
+
+@dataclass(frozen=True)
 class ExecuteConfig:
     """Options of ``vil-app execute`` (defaults are the benchmark protocol's)."""
 
@@ -110,6 +129,10 @@ class ExecuteConfig:
     """Per grasp, at most this many of its turns are kept: those whose approach points most
     along the line from the shoulder to the grasp (a reach heuristic; IK decides)."""
     transport_seconds: float = 4.0
+    place: PlaceConfig = field(default_factory=PlaceConfig)
+    pour_raises_m: tuple[float, ...] = (0.0, 0.04, 0.08)
+    """Pouring, a goal blocked by the arm (the wrist in the target's rim) or out of reach is
+    tried this much higher (m; the pour check allows the opening up to 20 cm above the rim)."""
     object_transfer_iters: int = 50
     object_transfer_starts: int = 10
     grasp_transfer_iters: int = 0
@@ -578,24 +601,38 @@ class Executor:
         def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray) -> tuple | None:
             """The transport of grasp ``T`` (turned by ``U`` about a symmetric source's axis): the
             primitive from the lift to above the goal (where the robot looks at the source in its
-            hand), for the first reachable turn of the goal."""
+            hand), for the first reachable turn (and, pouring, height) of the goal. The goal pose
+            alone is checked first: of 86 blocked transports in one pour_mug trial, 81 were
+            blocked at the goal, and a whole transport costs 15 IK solutions."""
             T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T
+            raises = cfg.pour_raises_m if skill.kind == "pour" else (0.0,)
             for yaw, M in turns:
-                T_goal = M @ invert_T(U) @ T
-                T_above = make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal
-                vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
-                poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], cfg.approach.waypoint_spacing)
-                try:
-                    # (no reconfiguration check: the source is in the air, and pouring turns the
-                    # wrist close to its limits)
-                    q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted)
-                    q_goal = sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1])
-                except VilError:
-                    continue
-                if arm_transport.first_collision(np.vstack([q, q_goal])) >= 0:
-                    counts["arm_collision_transport"] += 1
-                    continue
-                return yaw, T_goal, poses, q
+                for dz in raises:
+                    T_goal = make_T(t=[0.0, 0.0, dz]) @ M @ invert_T(U) @ T
+                    try:
+                        q_goal = sim.plan_hand_poses(self.side, [T_goal], ik_cfg=reach_ik, q_start=q_lifted)
+                    except VilError:
+                        counts["goal_ik_failed"] += 1
+                        continue
+                    if arm_transport.first_collision(q_goal) >= 0:
+                        counts["arm_collision_at_goal"] += 1
+                        continue
+                    T_above = make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal
+                    vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
+                    poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], cfg.approach.waypoint_spacing)
+                    try:
+                        # (no reconfiguration check: the source is in the air, and pouring turns the
+                        # wrist close to its limits)
+                        q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted)
+                        q_goal = sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1])
+                    except VilError:
+                        counts["goal_ik_failed"] += 1
+                        continue
+                    if arm_transport.first_collision(np.vstack([q, q_goal])) >= 0:
+                        counts["arm_collision_transport"] += 1
+                        continue
+                    report.metrics["goal_raised_m"] = dz
+                    return yaw, T_goal, poses, q
             return None
 
         T_grasp, path = None, None
@@ -605,13 +642,23 @@ class Executor:
         z_table = float(c_src[2] - obs.table.height(c_src[None])[0] / obs.table.normal[2])  # under the source
         checker = (MeshGraspChecker(src_mesh, cfg.grasp_check, self.side, z_table, seed=index)
                    if cfg.grasp_check.enabled else None)
-        dropped: list[int] = []  # reachable, but they dropped the reconstruction: tried last
+        # reachable, but the trial on the reconstruction lifted it and lost it in the shake or
+        # hold (``lifted``), or never held it (``dropped``): tried after the unchecked candidates
+        # (lifted ones before them once the trial budget is spent)
+        lifted: list[int] = []
+        dropped: list[int] = []
+        n_checked, held, checked = 0, set(), set()
 
         def candidate_order() -> Any:
-            yield from order
+            for k in order:
+                if n_checked >= cfg.grasp_check.max_checks:
+                    while lifted:
+                        yield lifted.pop(0)
+                yield k
+            while lifted:
+                yield lifted.pop(0)
             yield from list(dropped)
 
-        n_checked, held = 0, set()
         for k in candidate_order():
             T = T_cands[k]
             T_hover = hover_pose(T, cfg.approach)
@@ -622,12 +669,13 @@ class Executor:
             except VilError:
                 counts["grasp_unreachable"] += 1
                 continue
-            if checker is not None and k not in dropped and n_checked < cfg.grasp_check.max_checks:
+            if checker is not None and k not in checked and n_checked < cfg.grasp_check.max_checks:
                 n_checked += 1
+                checked.add(int(k))
                 trial = checker.check(T, int(k))
                 if not trial.success:
                     counts[f"sim_check:{trial.reason}"] += 1
-                    dropped.append(int(k))
+                    (lifted if trial.reason in ("dropped_during_shake", "dropped_during_hold") else dropped).append(int(k))
                     continue
                 held.add(int(k))
             path, q_plan, n_options, arm_hit = None, None, 0, False
@@ -665,7 +713,8 @@ class Executor:
             report.metrics["approach"] = f"{path.kind}/{path.entry}"
             report.metrics["goal_yaw_deg"] = yaw
             if checker is not None:
-                report.metrics["grasp_check"] = "held" if k in held else "dropped" if k in dropped else "not_checked"
+                report.metrics["grasp_check"] = ("held" if k in held else "dropped" if k in dropped else
+                                                  "lifted" if k in checked else "not_checked")
             break
         report.metrics["candidates_rejected"] = dict(counts)
         report.metrics["grasp_checks"] = n_checked
@@ -731,17 +780,50 @@ class Executor:
             sim.settle(0.5)
             res = check_pour(src, tgt, sim.object_pose("source"), sim.object_pose("target"))
         else:
-            sim.set_hand(self.side, 0.0, 0.0, 0.4)
-            traj = []
-            for _ in range(10):
-                sim.settle(0.1)
-                traj.append(sim.object_pose("source"))
+            traj = self._set_down(sim, T_goal, report)
             res = check_place(src, tgt, sim.object_pose("source"), sim.object_pose("target"), np.array(traj))
         lap("checks")
         report.rearrange_success = bool(res.success)
         report.reason = "success" if res.success else res.reason
         report.metrics.update({k: float(v) for k, v in res.metrics.items()})
         return self._finish(report, sim)
+
+    def _set_down(self, sim: Any, T_goal: np.ndarray, report: TrialReport) -> list[np.ndarray]:
+        """Place: lower the hand until the source touches something (a guarded move, as with a
+        wrist force sensor; here the simulator's contacts), press a little further, open the hand,
+        back it out along its approach axis and let the source come to rest. Returns the source's
+        poses over the last ``place.rest_seconds``. (Opened where the transport ended, a mug fell
+        the last 3 cm into the container and was still moving when checked.)"""
+        pc = self.cfg.place
+        palm = f"{self.side}_palm"
+        T = sim.link_pose(palm)
+        depth, touched_at = 0.0, None
+        try:
+            while depth < pc.max_descent:
+                if touched_at is None and sim.object_touches_support("source"):
+                    touched_at = depth
+                if touched_at is not None and depth >= touched_at + pc.press:
+                    break
+                depth += pc.descent_step
+                sim.execute_hand_poses(self.side, [make_T(t=[0.0, 0.0, -depth]) @ T], [pc.descent_step_seconds])
+        except VilError:
+            report.metrics["descent"] = "unreachable"
+        report.metrics["lowered_m"] = float(depth)
+        report.metrics["touched_at_m"] = None if touched_at is None else float(touched_at)
+        sim.settle(pc.settle_before_release)
+        sim.set_hand(self.side, 0.0, 0.0, pc.release_seconds)
+        T_now = sim.link_pose(palm)
+        try:
+            n = self.cfg.straight_line_steps
+            sim.execute_hand_poses(self.side, _line(T_now, T_now @ make_T(t=[0.0, 0.0, -pc.retreat]), n),
+                                   [pc.retreat_seconds / n] * n)
+        except VilError:
+            report.metrics["retreat"] = "unreachable"
+        traj = []
+        for _ in range(10):
+            sim.settle(pc.rest_seconds / 10)
+            traj.append(sim.object_pose("source"))
+        return traj
 
     def _finish(self, report: TrialReport, sim: Any) -> TrialReport:
         self.t_offset += sim.time + 1.0

@@ -364,7 +364,7 @@ class GraspCheckConfig:
     on a table as the source does, before the robot commits to one (see ``MeshGraspChecker``)."""
 
     enabled: bool = True
-    max_checks: int = 10
+    max_checks: int = 14
     """Trials per execution trial at most (about 0.3 s each on one core); candidates beyond are
     not checked."""
     base_cut: float = 0.008

@@ -434,7 +434,7 @@ class RobotSim:
         depth = 0.0
         step = 0.004
         while depth < max_descent:
-            if touched is None and self._object_touches_support(object_name):
+            if touched is None and self.object_touches_support(object_name):
                 touched = depth
             if touched is not None and depth >= touched + press:
                 break
@@ -446,7 +446,8 @@ class RobotSim:
         self.release(side)
         self.settle(1.0)
 
-    def _object_touches_support(self, object_name: str) -> bool:
+    def object_touches_support(self, object_name: str) -> bool:
+        """Whether the object touches anything but the hands (the table, another object)."""
         hand_prefixes = ("HandR_", "HandL_")
         for c in self.scene.get_contacts():
             names = [b.entity.name for b in c.bodies]
