@@ -44,13 +44,19 @@ class PlaceConfig:
     descent_step_seconds: float = 0.05
     press: float = 0.01
     """m further down after the first contact (sets a source that tilted in the hand flat)."""
+    support_normal_z: float = 0.7
+    """Only a contact whose normal is this near vertical stops the descent: a wall is not what the
+    source stands on (in two place trials the source touched something at the goal itself, was
+    pressed on, and ended on its side)."""
     settle_before_release: float = 0.3
     release_seconds: float = 0.5
     retreat: float = 0.08
     """m back along the hand's approach axis after opening."""
     retreat_seconds: float = 0.6
+    settle_seconds: float = 1.0
+    """s after the retreat before the rest check (the retreat can nudge the source and the target)."""
     rest_seconds: float = 1.0
-    """The source's motion over this time after the retreat decides whether it rests."""
+    """The source's motion over this time decides whether it rests."""
 
 
 @dataclass(frozen=True)
@@ -65,7 +71,11 @@ class ExecuteConfig:
     scene: Literal["random", "demo"] = "random"
     mimo_variant: str = ""
     """MIMO variant to use ("" = the skill's)."""
-    grasp_samples: int = 24
+    scene_attempts: int = 3
+    """Arbitrary poses: drops of the source until it comes to rest on the table."""
+    grasp_samples: int = 72
+    """Grasps drawn from the skill's GMM per trial; where the source is symmetric, the first
+    ``grasp_samples / grasp_yaw_tries`` of them with their turns (the same number of candidates)."""
     use_evaluator: bool = True
     xi: float = 0.9
     """Refine a grasp when the evaluator's success probability is below this."""
@@ -128,6 +138,9 @@ class ExecuteConfig:
     grasp_yaw_tries: int = 3
     """Per grasp, at most this many of its turns are kept: those whose approach points most
     along the line from the shoulder to the grasp (a reach heuristic; IK decides)."""
+    grasp_turn_from_above: float = 1.0
+    """Weight of an approach from above (minus the approach axis' z) against the reach heuristic
+    when choosing the turns."""
     transport_seconds: float = 4.0
     place: PlaceConfig = field(default_factory=PlaceConfig)
     pour_raises_m: tuple[float, ...] = (0.0, 0.04, 0.08)
@@ -142,6 +155,8 @@ class ExecuteConfig:
     placement_transfer_iters: int = 0
     """Descriptor refinement of the placement keypoint frames (0: the demonstrated relation of
     the two registered object frames)."""
+    role_size_weight: float = 1.0
+    """Weight of the size term when telling the source from the target (see ``_assign_roles``)."""
     grasp_check: GraspCheckConfig = field(default_factory=GraspCheckConfig)
     """Reachable candidates are first tried in simulation on the source's reconstruction (on a
     table); those that drop it are tried last."""
@@ -209,6 +224,16 @@ class _EpisodeLogger:
                                       time_offset=self.t_offset)
         palm = sim.link_pose(f"{self.side}_palm")
         self.rec.log("execute/world/palm", _rr().Points3D([palm[:3, 3]], radii=0.004, colors=[[250, 200, 0]]))
+
+
+def _extents(points: np.ndarray) -> np.ndarray:
+    """Extents of a cloud along its principal axes (2nd to 98th percentile), largest first."""
+    c = np.asarray(points, dtype=np.float64)
+    c = c - c.mean(axis=0)
+    _, _, Vt = np.linalg.svd(c, full_matrices=False)
+    p = c @ Vt.T
+    e = np.percentile(p, 98, axis=0) - np.percentile(p, 2, axis=0)
+    return np.maximum(np.sort(e)[::-1], 1e-3)
 
 
 def _line(T_a: np.ndarray, T_b: np.ndarray, n: int) -> list[np.ndarray]:
@@ -354,15 +379,25 @@ class Executor:
     def _assign_roles(self, clouds: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
         """Which cloud is the source: the assignment whose two categories' MIMO fields explain
         the clouds best (mean |occupancy logit| at the observed surface points, which a field
-        of the right category keeps near the 0.5 level set)."""
+        of the right category keeps near the 0.5 level set), plus ``role_size_weight`` times how
+        far each cloud's two largest extents are from its role's canonical object's (|log
+        ratio|). The fields alone swapped the demo's mug and bowl (misfits 3.29 vs 3.38); the
+        sizes told them apart (1.22 vs 0.39)."""
         def misfit(field: Any, cloud: np.ndarray) -> float:
             lat = field.encode(cloud)
             p = np.clip(field.occupancy(lat, cloud), 1e-4, 1 - 1e-4)
             return float(np.mean(np.abs(np.log(p / (1 - p)))))
 
+        sizes = (_extents(self.skill.canonical_cloud)[:2], _extents(self.skill.placement.target_cloud)[:2])
+
+        def cost(cloud: np.ndarray, role: int) -> float:
+            field = self.source_field if role == 0 else self.target_field
+            size = float(np.abs(np.log(_extents(cloud)[:2] / sizes[role])).sum())
+            return misfit(field, cloud) + self.cfg.role_size_weight * size
+
         a, b = clouds[0], clouds[1]
-        keep = misfit(self.source_field, a) + misfit(self.target_field, b)
-        swap = misfit(self.source_field, b) + misfit(self.target_field, a)
+        keep = cost(a, 0) + cost(b, 1)
+        swap = cost(b, 0) + cost(a, 1)
         return (a, b) if keep <= swap else (b, a)
 
     def _feasible(self, mesh: Any, T_world_hand: np.ndarray, table: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -404,12 +439,15 @@ class Executor:
         round_source = len(yaws) == len(cfg.grasp_yaws_deg) > 0
         if not yaws or cfg.grasp_yaw_tries <= 1:
             return T0, np.arange(len(T0)), np.broadcast_to(np.eye(4), T0.shape).copy(), round_source
+        T0 = T0[: max(1, len(T0) // cfg.grasp_yaw_tries)]  # the same number of candidates in all
         U = np.stack([turn_about_axis(tg.T_world_canon, y) for y in [0.0] + yaws])  # (Y, 4, 4)
         turned = np.einsum("yij,njk->nyik", U, T0)  # (N, Y, 4, 4)
         shoulder = sim.link_pose(f"{self.side}_shoulder_1")[:3, 3]
         d = turned[..., :3, 3] - shoulder
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        reach = np.einsum("nyi,nyi->ny", turned[..., :3, 2], d)
+        # a turn whose approach comes from above also keeps the hand off the table (for a source
+        # lying on its side the turns sweep the approach through the table)
+        reach = np.einsum("nyi,nyi->ny", turned[..., :3, 2], d) - cfg.grasp_turn_from_above * turned[..., 2, 2]
         keep = np.argsort(-reach, axis=1, kind="stable")[:, : cfg.grasp_yaw_tries]
         T = np.take_along_axis(turned, keep[..., None, None], axis=1).reshape(-1, 4, 4)
         return T, np.repeat(np.arange(len(T0)), keep.shape[1]), U[keep.reshape(-1)], round_source
@@ -462,24 +500,34 @@ class Executor:
             t0 = now
 
         if self.demo_scene is not None:
-            scene = self.demo_scene
-            src, tgt = scene.source, scene.target
+            src, tgt = self.demo_scene.source, self.demo_scene.target
         else:
             src, tgt = trial_instances(skill.source_category, skill.target_category, cfg.split,
                                        1000 * cfg.seed + index, self.objects)
-            scene = make_trial_scene(src, tgt, cfg.pose, rng)
         report = TrialReport(index, src.name, tgt.name, timings=timings)
-        sim = RobotSim(RobotSceneConfig(seed=int(rng.integers(1 << 31)), keyframe=cfg.keyframe))
-        sim.add_object(src, scene.T_world_source, "source")
-        sim.add_object(tgt, scene.T_world_target, "target")
+        for attempt in range(1, cfg.scene_attempts + 1):
+            scene = self.demo_scene if self.demo_scene is not None else make_trial_scene(src, tgt, cfg.pose, rng)
+            sim = RobotSim(RobotSceneConfig(seed=int(rng.integers(1 << 31)), keyframe=cfg.keyframe))
+            sim.add_object(src, scene.T_world_source, "source")
+            sim.add_object(tgt, scene.T_world_target, "target")
+            if not scene.settle_with_physics:
+                sim.settle(0.3)
+                break
+            # dropped in a random orientation: wait until it lies still; one that rolls on for
+            # 5 s or off the table makes no scene for the robot, and it is dropped again
+            settled = sim.settle_until_rest(1.0, 5.0)
+            on_table = sim.object_pose("source")[2, 3] > sim.table_top - 0.02
+            report.metrics["settled"] = bool(settled and on_table)
+            if report.metrics["settled"]:
+                break
+        report.metrics["scene_attempts"] = attempt
+        if not report.metrics.get("settled", True):  # no drop came to rest on the table: no scene to act in
+            report.reason = "source_not_at_rest"
+            return self._finish(report, sim)
         logger = None
         if self.rec is not None:
             logger = _EpisodeLogger(self.rec, sim, cfg.record_every_steps, self.t_offset, self.side)
             sim.step_callbacks.append(logger)
-        if scene.settle_with_physics:  # dropped in a random orientation: wait until it lies still
-            report.metrics["settled"] = sim.settle_until_rest(1.0, 5.0)
-        else:
-            sim.settle(0.3)
         sim.look_at(np.array([0.6, -0.08, sim.table_top]))
         sim.settle(0.5)
         lap("scene")
@@ -775,6 +823,9 @@ class Executor:
             report.metrics["error"] = str(e)
             return self._finish(report, sim)
         lap("execution")
+        if not sim.holds(self.side, "source"):  # lost on the way: the task checks would say why not
+            report.reason = "dropped_in_transport"
+            return self._finish(report, sim)
 
         if skill.kind == "pour":
             sim.settle(0.5)
@@ -792,15 +843,17 @@ class Executor:
         """Place: lower the hand until the source touches something (a guarded move, as with a
         wrist force sensor; here the simulator's contacts), press a little further, open the hand,
         back it out along its approach axis and let the source come to rest. Returns the source's
-        poses over the last ``place.rest_seconds``. (Opened where the transport ended, a mug fell
-        the last 3 cm into the container and was still moving when checked.)"""
+        poses over ``place.rest_seconds`` after ``place.settle_seconds``, as learn's
+        rearrangement trials do. (Opened where the transport ended, a mug fell the last 3 cm into
+        the container and was still moving when checked.)"""
         pc = self.cfg.place
         palm = f"{self.side}_palm"
         T = sim.link_pose(palm)
+        p_target = sim.object_pose("target")[:3, 3]
         depth, touched_at = 0.0, None
         try:
             while depth < pc.max_descent:
-                if touched_at is None and sim.object_touches_support("source"):
+                if touched_at is None and sim.object_touches_support("source", pc.support_normal_z):
                     touched_at = depth
                 if touched_at is not None and depth >= touched_at + pc.press:
                     break
@@ -819,6 +872,8 @@ class Executor:
                                    [pc.retreat_seconds / n] * n)
         except VilError:
             report.metrics["retreat"] = "unreachable"
+        sim.settle(pc.settle_seconds)
+        report.metrics["target_moved_m"] = float(np.linalg.norm(sim.object_pose("target")[:3, 3] - p_target))
         traj = []
         for _ in range(10):
             sim.settle(pc.rest_seconds / 10)

@@ -190,7 +190,10 @@ class RearrangeTrialConfig:
     move_time: float = 1.5  # s per segment
     via_height: float = 0.12  # above the goal before descending
     hold_time: float = 0.5  # pour: s at the goal
-    release_rest_time: float = 1.0  # place: s of rest after releasing
+    release_rest_time: float = 2.0
+    """place: s after the retreat; the check looks at the source's motion over the last second.
+    (With 1 s, 5 of 8 place_mug trials failed as not_at_rest: the retreat had nudged the source
+    and the container, and the source, upright inside, was still sliding 7 mm.)"""
     retreat: float = 0.1  # m back along -approach after releasing
     preshape_fingers: float = 0.0  # hand pre-shape before closing on the source (as in grasp trials)
     preshape_thumb: float = 0.35

@@ -446,8 +446,10 @@ class RobotSim:
         self.release(side)
         self.settle(1.0)
 
-    def object_touches_support(self, object_name: str) -> bool:
-        """Whether the object touches anything but the hands (the table, another object)."""
+    def object_touches_support(self, object_name: str, min_normal_z: float = 0.0) -> bool:
+        """Whether the object touches anything but the hands (the table, another object); with
+        ``min_normal_z`` only contacts whose normal is at least that vertical count (something
+        it stands on, not a wall it leans on)."""
         hand_prefixes = ("HandR_", "HandL_")
         for c in self.scene.get_contacts():
             names = [b.entity.name for b in c.bodies]
@@ -456,7 +458,7 @@ class RobotSim:
             other = names[1] if names[0] == object_name else names[0]
             if other.startswith(hand_prefixes) or other.endswith("_palm"):
                 continue
-            if any(p.separation < 1e-3 for p in c.points):
+            if any(p.separation < 1e-3 and abs(float(p.normal[2])) >= min_normal_z for p in c.points):
                 return True
         return False
 
