@@ -44,8 +44,8 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     assert t.reason == "success" or not t.rearrange_success
     assert {"scene", "perception"} <= set(t.timings)
     if t.reason != "segmentation_failed":  # candidates were checked against the reconstruction and table
-        # 4 sampled grasps (or 1 with its turns, where the source looks symmetric)
-        assert 1 <= t.metrics["grasp_candidates"] <= 4
+        # 4 sampled grasps, each with at most grasp_yaw_tries turns where the source looks symmetric
+        assert 4 <= t.metrics["grasp_candidates"] <= 4 * cfg.grasp_yaw_tries
         assert 0 <= t.metrics["feasible_grasps"] <= t.metrics["grasp_candidates"]
     if "grasp_checks" in t.metrics:  # reachable candidates were tried on the reconstruction first
         assert 0 <= t.metrics["grasp_checks"] <= cfg.grasp_check.max_checks

@@ -73,9 +73,9 @@ class ExecuteConfig:
     """MIMO variant to use ("" = the skill's)."""
     scene_attempts: int = 3
     """Arbitrary poses: drops of the source until it comes to rest on the table."""
-    grasp_samples: int = 72
-    """Grasps drawn from the skill's GMM per trial; where the source is symmetric, the first
-    ``grasp_samples / grasp_yaw_tries`` of them with their turns (the same number of candidates)."""
+    grasp_samples: int = 24
+    """Grasps drawn from the skill's GMM per trial (where the source is symmetric, each with its
+    ``grasp_yaw_tries`` turns)."""
     use_evaluator: bool = True
     xi: float = 0.9
     """Refine a grasp when the evaluator's success probability is below this."""
@@ -439,7 +439,6 @@ class Executor:
         round_source = len(yaws) == len(cfg.grasp_yaws_deg) > 0
         if not yaws or cfg.grasp_yaw_tries <= 1:
             return T0, np.arange(len(T0)), np.broadcast_to(np.eye(4), T0.shape).copy(), round_source
-        T0 = T0[: max(1, len(T0) // cfg.grasp_yaw_tries)]  # the same number of candidates in all
         U = np.stack([turn_about_axis(tg.T_world_canon, y) for y in [0.0] + yaws])  # (Y, 4, 4)
         turned = np.einsum("yij,njk->nyik", U, T0)  # (N, Y, 4, 4)
         shoulder = sim.link_pose(f"{self.side}_shoulder_1")[:3, 3]
@@ -823,7 +822,9 @@ class Executor:
             report.metrics["error"] = str(e)
             return self._finish(report, sim)
         lap("execution")
-        if not sim.holds(self.side, "source"):  # lost on the way: the task checks would say why not
+        # (the centroid of a tall bottle held near its top is farther than holds()'s 12 cm from the palm)
+        reach = 0.12 + float(np.max(src.mesh.extents))
+        if not sim.holds(self.side, "source", max_distance=reach):  # lost on the way: the task checks would say why not
             report.reason = "dropped_in_transport"
             return self._finish(report, sim)
 

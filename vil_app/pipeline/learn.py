@@ -122,9 +122,9 @@ class SimConfig:
     """Grasp trials of the fused set, rearrangement trials of the successful grasps."""
 
     grasp: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
-    """On a table (as the robot meets the object): with the object floating, 4 of 4 place_bottle
-    trials on the robot picked grasps at the top of the bottle that held in the air and slid off
-    on the table."""
+    """On a table (as the robot meets the object): grasps replayed from 4 place_bottle trials on
+    the robot held in the floating trial in 3 cases, on the robot in 1; the on-table trial
+    agreed with the robot in all 4."""
     rearrange: RearrangeTrialConfig = field(default_factory=RearrangeTrialConfig)
     max_rearrange: int = 16  # rearrangement trials at most (direct transfers first, then by similarity)
     relevance: Literal["rearrangement", "grasp"] = "rearrangement"

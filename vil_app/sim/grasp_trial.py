@@ -376,8 +376,8 @@ class MeshGraspChecker:
     """Grasp trials of world-frame palm poses on a world-frame mesh (a reconstruction) standing
     on a table. The learned grasps were tried on the canonical object; on another instance,
     transferred by MIMO, the same grasp can sit at the very top of a heavy bottle, where the
-    fingers slide off as the hand lifts: in 3 of 3 such failures on the robot the floating-hand
-    trial held and the on-table one did not.
+    fingers slide off as the hand lifts. Replaying the grasps of 4 place_bottle trials on the true
+    bottles, the on-table trial agreed with the robot's outcome in 4 of 4, the floating one in 2.
 
     A reconstruction's underside is rounded (the camera never sees it), and a bottle completed
     that way fell over within 0.3 s of being set on the table: the mesh is cut flat at the table
