@@ -76,8 +76,8 @@ def test_same_seed_same_outcome(skill_dir: Path, tmp_path: Path) -> None:
     b = run_execute(skill_dir, cfg, tmp_path / "b", progress=False).trials[0]
     assert (a.grasp_success, a.rearrange_success, a.reason) == (b.grasp_success, b.rearrange_success, b.reason)
     if a.metrics.get("grasp_descriptor_loss") != b.metrics.get("grasp_descriptor_loss"):
-        # known, open: while the CoACD cache fills, the grasp chosen can differ between two runs
-        # of one seed (measured with an empty cache: losses A, B, A over three runs, outcomes equal)
+        # known, open: the grasp chosen can differ between two runs of one seed in one process
+        # (three runs: losses A, B, A with an empty cache, A, A, A with it filled; outcomes equal)
         pytest.xfail("the chosen grasp differed between two runs of the same seed (cold CoACD cache)")
 
 
