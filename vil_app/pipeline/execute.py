@@ -849,21 +849,13 @@ class Executor:
         the container and was still moving when checked.)"""
         pc = self.cfg.place
         palm = f"{self.side}_palm"
-        T = sim.link_pose(palm)
         p_target = sim.object_pose("target")[:3, 3]
-        depth, touched_at = 0.0, None
-        try:
-            while depth < pc.max_descent:
-                if touched_at is None and sim.object_touches_support("source", pc.support_normal_z):
-                    touched_at = depth
-                if touched_at is not None and depth >= touched_at + pc.press:
-                    break
-                depth += pc.descent_step
-                sim.execute_hand_poses(self.side, [make_T(t=[0.0, 0.0, -depth]) @ T], [pc.descent_step_seconds])
-        except VilError:
+        d = sim.lower_until_support(self.side, "source", pc.max_descent, pc.press, pc.descent_step,
+                                    pc.descent_step_seconds, pc.support_normal_z)
+        if d.error is not None:
             report.metrics["descent"] = "unreachable"
-        report.metrics["lowered_m"] = float(depth)
-        report.metrics["touched_at_m"] = None if touched_at is None else float(touched_at)
+        report.metrics["lowered_m"] = float(d.lowered)
+        report.metrics["touched_at_m"] = None if d.touched_at is None else float(d.touched_at)
         sim.settle(pc.settle_before_release)
         sim.set_hand(self.side, 0.0, 0.0, pc.release_seconds)
         T_now = sim.link_pose(palm)

@@ -16,13 +16,11 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
-
-if TYPE_CHECKING:
-    import trimesh
+import trimesh
 
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T, rotation_angle_deg, rotvec_to_matrix
@@ -384,12 +382,8 @@ class MeshGraspChecker:
     (or ``base_cut`` above its lowest point where it ends above the table) and capped. The
     collision geometry is prepared on the first check."""
 
-    def __init__(self, mesh_world: "trimesh.Trimesh", cfg: GraspCheckConfig, side: str, table_height: float,
+    def __init__(self, mesh_world: trimesh.Trimesh, cfg: GraspCheckConfig, side: str, table_height: float,
                  seed: int = 0) -> None:
-        import dataclasses
-
-        import trimesh
-
         z_cut = max(float(mesh_world.bounds[0][2]) + cfg.base_cut, table_height)
         lo, hi = mesh_world.bounds
         keep = trimesh.creation.box(bounds=[[lo[0] - 0.01, lo[1] - 0.01, z_cut], [hi[0] + 0.01, hi[1] + 0.01, hi[2] + 0.01]])
@@ -400,7 +394,7 @@ class MeshGraspChecker:
         self.T_world_ref = make_T(t=[(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
         cut.apply_translation(-self.T_world_ref[:3, 3])
         self.obj = ObjectInstance("reconstruction", "reconstruction", cut, {})
-        self.trial_cfg = dataclasses.replace(cfg.trial, side=side, on_table=True)
+        self.trial_cfg = replace(cfg.trial, side=side, on_table=True)
         self.seed = seed
         self._world: GraspTrialWorld | None = None
 

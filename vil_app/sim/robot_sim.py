@@ -43,6 +43,16 @@ with warnings.catch_warnings():
 
 
 @dataclass(frozen=True)
+class Descent:
+    """How far a guarded descent went (m), where it first touched (None: never), and why it
+    stopped early (None: it did not)."""
+
+    lowered: float
+    touched_at: float | None
+    error: str | None = None
+
+
+@dataclass(frozen=True)
 class RobotSceneConfig:
     """The execution scene: robot at the world origin facing +x, a table in front."""
 
@@ -429,22 +439,32 @@ class RobotSim:
         T_pre[2, 3] += above
         self.carry_object_to(side, object_name, T_pre)
         self.settle(0.3)
+        d = self.lower_until_support(side, object_name, max_descent, press, step=0.004, step_seconds=0.08)
+        if d.error is not None:
+            raise VilError(d.error, stage="execute")
+        self.settle(0.3)
+        self.release(side)
+        self.settle(1.0)
+
+    def lower_until_support(self, side: str, object_name: str, max_descent: float, press: float,
+                            step: float = 0.004, step_seconds: float = 0.08, min_normal_z: float = 0.0) -> Descent:
+        """A guarded move: lower the ``side`` hand, holding the object, in ``step`` m steps until
+        the object touches a support (``object_touches_support``; with a wrist force sensor on
+        the real robot), then ``press`` m further, at most ``max_descent`` m. A step out of reach
+        ends it (``Descent.error``)."""
         T = self.link_pose(self.robot.palm_links[side])
-        touched = None
-        depth = 0.0
-        step = 0.004
+        depth, touched = 0.0, None
         while depth < max_descent:
-            if touched is None and self.object_touches_support(object_name):
+            if touched is None and self.object_touches_support(object_name, min_normal_z):
                 touched = depth
             if touched is not None and depth >= touched + press:
                 break
             depth += step
-            T_d = T.copy()
-            T_d[2, 3] -= depth
-            self.execute_hand_poses(side, [T_d], [0.08])
-        self.settle(0.3)
-        self.release(side)
-        self.settle(1.0)
+            try:
+                self.execute_hand_poses(side, [make_T(t=[0.0, 0.0, -depth]) @ T], [step_seconds])
+            except VilError as e:
+                return Descent(depth, touched, str(e))
+        return Descent(depth, touched)
 
     def object_touches_support(self, object_name: str, min_normal_z: float = 0.0) -> bool:
         """Whether the object touches anything but the hands (the table, another object); with
