@@ -54,6 +54,8 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     data = json.loads((tmp_path / "run" / "report.json").read_text())
     assert data["trials"][0]["reason"] == t.reason
     ents = read_entity_paths(tmp_path / "run" / "execute.rrd")
+    if t.metrics.get("grasp_checks", 0) > 0:  # the grasps tried on the reconstruction are shown
+        assert "/grasping/checked" in ents
     assert "/execute/head_camera/rgb" in ents and "/execute/head_camera/depth" in ents
     assert any(e.startswith("/execute/world/robot/") for e in ents)
     assert "/execute/world/objects/source" in ents

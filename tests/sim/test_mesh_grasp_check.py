@@ -47,3 +47,13 @@ def test_a_mesh_through_the_table_is_cut_at_the_table() -> None:
     checker = MeshGraspChecker(mesh, GraspCheckConfig(), "right", 0.75)
     assert abs(checker.T_world_ref[2, 3] - 0.75) < 1e-6
     assert abs(checker.obj.mesh.bounds[1][2] - (0.74 + 0.17 - 0.75)) < 1e-3
+
+
+def test_a_mesh_below_the_table_is_a_clear_error() -> None:
+    import pytest
+
+    from vil_app.errors import VilError
+
+    mesh = _capsule_in_world(0.5, 0.0, 0.40)  # wholly under a table top at 0.75
+    with pytest.raises(VilError, match="cannot be cut at the table"):
+        MeshGraspChecker(mesh, GraspCheckConfig(), "right", 0.75)

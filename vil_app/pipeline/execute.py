@@ -687,14 +687,20 @@ class Executor:
         reach_ik = dataclasses.replace(IKConfig(), restarts=cfg.reach_check_restarts)
         c_src = np.asarray(src_mesh.centroid)
         z_table = float(c_src[2] - obs.table.height(c_src[None])[0] / obs.table.normal[2])  # under the source
-        checker = (MeshGraspChecker(src_mesh, cfg.grasp_check, self.side, z_table, seed=index)
-                   if cfg.grasp_check.enabled else None)
+        checker = None
+        if cfg.grasp_check.enabled:
+            try:
+                checker = MeshGraspChecker(src_mesh, cfg.grasp_check, self.side, z_table, seed=index)
+            except VilError as e:  # a reconstruction that cannot be cut into a closed body: no checks
+                report.metrics["grasp_check_error"] = str(e)
+                if self.rec is not None:
+                    self.rec.log("grasping/check_note", _rr().TextLog(f"grasp checks skipped: {e}"))
         # reachable, but the trial on the reconstruction lifted it and lost it in the shake or
         # hold (``lifted``), or never held it (``dropped``): tried after the unchecked candidates
         # (lifted ones before them once the trial budget is spent)
         lifted: list[int] = []
         dropped: list[int] = []
-        n_checked, held, checked = 0, set(), set()
+        n_checked, held, checked, lifted_all = 0, set(), set(), set()
 
         def candidate_order() -> Any:
             for k in order:
@@ -722,7 +728,11 @@ class Executor:
                 trial = checker.check(T, int(k))
                 if not trial.success:
                     counts[f"sim_check:{trial.reason}"] += 1
-                    (lifted if trial.reason in ("dropped_during_shake", "dropped_during_hold") else dropped).append(int(k))
+                    if trial.reason in ("dropped_during_shake", "dropped_during_hold"):
+                        lifted.append(int(k))
+                        lifted_all.add(int(k))
+                    else:
+                        dropped.append(int(k))
                     continue
                 held.add(int(k))
             path, q_plan, n_options, arm_hit = None, None, 0, False
@@ -765,6 +775,11 @@ class Executor:
             break
         report.metrics["candidates_rejected"] = dict(counts)
         report.metrics["grasp_checks"] = n_checked
+        if self.rec is not None and checked:
+            # the grasps tried on the reconstruction: green held, orange lifted then lost, red dropped
+            ks = sorted(checked)
+            colours = [[60, 200, 90] if k in held else [240, 160, 40] if k in lifted_all else [220, 60, 60] for k in ks]
+            self.rec.log("grasping/checked", _rr().Points3D(T_cands[ks, :3, 3], colors=colours, radii=0.006))
         lap("motion_planning")
         if T_grasp is None:
             report.reason = "unreachable"
@@ -856,6 +871,11 @@ class Executor:
             report.metrics["descent"] = "unreachable"
         report.metrics["lowered_m"] = float(d.lowered)
         report.metrics["touched_at_m"] = None if d.touched_at is None else float(d.touched_at)
+        if self.rec is not None:
+            self.rec.log("execute/place", _rr().TextLog(
+                f"set down: lowered {d.lowered * 100:.1f} cm, "
+                + ("no support touched" if d.touched_at is None else f"touched at {d.touched_at * 100:.1f} cm")
+                + ("" if d.error is None else f" (stopped: {d.error})")))
         sim.settle(pc.settle_before_release)
         sim.set_hand(self.side, 0.0, 0.0, pc.release_seconds)
         T_now = sim.link_pose(palm)
