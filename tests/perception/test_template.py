@@ -17,7 +17,7 @@ TABLE_Z = 0.75
 @pytest.mark.parametrize("index,yaw", [(3, 0.7), (5, -1.2)])
 def test_container_fit_from_one_view(index: int, yaw: float) -> None:
     cat = get_category("container")
-    canon = cat.canonical().mesh.sample(3000)
+    canon = cat.canonical().mesh.sample(3000, seed=index)
     inst = cat.sample("test", index)
     T = make_T(rotvec_to_matrix([0.0, 0.0, yaw]), [0.6, 0.1, TABLE_Z])
     # the head camera's side: above and in front of the table

@@ -39,12 +39,18 @@ def _rot2(a: float) -> np.ndarray:
 
 def fit_upright_template(canonical_points: np.ndarray, seen_points: np.ndarray, table_normal: np.ndarray,
                          table_offset: float, percentiles: tuple[float, float] = (1.0, 99.0),
-                         scale_limits: tuple[float, float] = (0.5, 2.0), yaw_step_deg: float = 5.0) -> TemplateFit:
+                         scale_limits: tuple[float, float] = (0.5, 2.0), yaw_step_deg: float = 5.0,
+                         aspect_weight_m: float = 0.002) -> TemplateFit:
     """Fit the canonical shape (``canonical_points`` in its own frame, +z up) to the
     ``seen_points`` (world) of an object standing on the plane ``normal . p + offset = 0``: per
     yaw of a sweep (``yaw_step_deg``), the seen points turned into the canonical axes give the
     per-axis scale and the centre; the yaw whose placement the seen points lie closest to wins.
-    (The footprint's principal axes alone were 90 deg off on a container seen from one side.)"""
+    (The footprint's principal axes alone were 90 deg off on a container seen from one side.)
+
+    With a free scale per axis, a box turned by a quarter and stretched the other way fits the
+    seen points almost as well (0.08 mm apart on a test container): the score adds
+    ``aspect_weight_m`` per unit of ``|log(s_x / s_y)|``, so of two such fits the one whose
+    footprint keeps the canonical shape's proportions wins."""
     n = np.asarray(table_normal, dtype=np.float64)
     norm = float(np.linalg.norm(n))
     n, offset = n / norm, float(table_offset) / norm
@@ -63,6 +69,7 @@ def fit_upright_template(canonical_points: np.ndarray, seen_points: np.ndarray, 
     c_centre = 0.5 * (c_lo[:2] + c_hi[:2])
     s_z = float(np.clip(s_top / max(c_top - c_base, 1e-6), *scale_limits))
     best: TemplateFit | None = None
+    best_score = float("inf")
     for theta in np.radians(np.arange(0.0, 360.0, yaw_step_deg)):
         R2 = _rot2(theta)
         u = s_xy @ R2  # seen footprint in the canonical axes (R2.T applied to each row)
@@ -76,7 +83,9 @@ def fit_upright_template(canonical_points: np.ndarray, seen_points: np.ndarray, 
 
         pts = place(canon)
         residual = float(cKDTree(pts).query(seen)[0].mean())
-        if best is None or residual < best.residual:
+        score = residual + aspect_weight_m * abs(float(np.log(s[0] / s[1])))
+        if best is None or score < best_score:
+            best_score = score
             R = np.column_stack([R2[0, 0] * e1 + R2[1, 0] * e2, R2[0, 1] * e1 + R2[1, 1] * e2, n])
             corners = place(np.vstack([np.zeros(3), np.eye(3)]))
             A = make_T((corners[1:] - corners[0]).T, corners[0])
