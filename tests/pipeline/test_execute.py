@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from vil_app.config import load_config
 from vil_app.errors import VilError
@@ -74,13 +75,18 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_same_seed_same_outcome(skill_dir: Path, tmp_path: Path) -> None:
     cfg = load_config(ExecuteConfig, None, [*TINY_EXECUTE, "seed=3"])
-    a = run_execute(skill_dir, cfg, tmp_path / "a", progress=False).trials[0]
-    b = run_execute(skill_dir, cfg, tmp_path / "b", progress=False).trials[0]
+    old = torch.get_num_threads()
+    try:  # the process's own thread count must not matter (float sums depend on it)
+        torch.set_num_threads(1)
+        a = run_execute(skill_dir, cfg, tmp_path / "a", progress=False).trials[0]
+        torch.set_num_threads(2)
+        b = run_execute(skill_dir, cfg, tmp_path / "b", progress=False).trials[0]
+    finally:
+        torch.set_num_threads(old)
     assert (a.grasp_success, a.rearrange_success, a.reason) == (b.grasp_success, b.rearrange_success, b.reason)
-    if a.metrics.get("grasp_descriptor_loss") != b.metrics.get("grasp_descriptor_loss"):
-        # known, open: the grasp chosen can differ between two runs of one seed in one process
-        # (three runs: losses A, B, A with an empty cache, A, A, A with it filled; outcomes equal)
-        pytest.xfail("the chosen grasp differed between two runs of the same seed (cold CoACD cache)")
+    # torch's thread count is pinned per trial: the chosen grasp (and its loss) is the same too
+    assert a.metrics.get("grasp_descriptor_loss") == b.metrics.get("grasp_descriptor_loss")
+    assert a.metrics.get("grasp_checks") == b.metrics.get("grasp_checks")
 
 
 def test_unknown_robot_and_missing_skill(tmp_path: Path) -> None:

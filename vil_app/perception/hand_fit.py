@@ -19,8 +19,6 @@ torch call, which is what makes it fast on a CPU. Residuals:
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +26,7 @@ import torch
 
 from vil_app.objects import human_hand as hh
 from vil_app.rendering.camera import Intrinsics
+from vil_app.threads import torch_threads
 
 BONES: tuple[tuple[int, int], ...] = tuple((1 + 4 * f + k, 2 + 4 * f + k) for f in range(5) for k in range(3))
 """Keypoint index pairs of the 15 phalanges (thumb CMC->MCP->IP->tip, then each finger's
@@ -80,16 +79,6 @@ class FitConfig:
     """Points closer than this to the fitted surface count as explained (confidence)."""
     threads: int = 1
     """Torch threads used while fitting (tiny tensors: one thread is fastest)."""
-
-
-@contextlib.contextmanager
-def torch_threads(n: int) -> Iterator[None]:
-    old = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
 
 
 def _rodrigues(w: torch.Tensor) -> torch.Tensor:

@@ -167,6 +167,9 @@ class ExecuteConfig:
     """How the target is completed: MIMO, or the canonical shape fitted where MIMO fails."""
     record_every_steps: int = 20
     """Log the robot and objects to the recording every this many physics steps."""
+    threads: int = 1
+    """Torch threads for a trial's reconstruction, transfer and scoring, pinned so that a seed
+    gives the same trials on any machine (see vil_app.threads)."""
 
 
 @dataclass
@@ -475,6 +478,13 @@ class Executor:
 
     # ------------------------------------------------------------------ one trial
     def run_trial(self, index: int) -> TrialReport:
+        """Trial ``index`` of the seed: a scene, the robot's view of it, grasp, transport, release."""
+        from vil_app.threads import torch_threads
+
+        with torch_threads(self.cfg.threads):
+            return self._run_trial(index)
+
+    def _run_trial(self, index: int) -> TrialReport:
         from vil_app.grasping.inference import (
             TransferConfig,
             plan_placement,

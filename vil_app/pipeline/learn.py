@@ -168,6 +168,9 @@ class LearnConfig:
 
     seed: int = 0
     workers: int = 2  # processes for the simulated trials
+    threads: int = 1
+    """Torch threads for perception, reconstruction and transfer, pinned so that a seed learns
+    the same skill on any machine (see vil_app.threads)."""
     mimo_variant: str = "mimo4"
     mimo_weights_dir: str = ""
     """Folder of ``<category>_<variant>.pt`` MIMO weights; empty = the shipped vil_app/weights/mimo."""
@@ -625,6 +628,14 @@ def learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig = LearnConfig(), out
           force: bool = False, progress: Callable[[str], None] | None = None) -> LearnResult:
     """Learn a skill from one or several demo directories of the same task; write it to
     ``out_dir`` (default ``skills/<task>``) with its stage caches and ``learn.rrd``."""
+    from vil_app.threads import torch_threads
+
+    with torch_threads(cfg.threads):
+        return _learn(demo_dirs, cfg, out_dir, force, progress)
+
+
+def _learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig, out_dir: str | Path | None,
+           force: bool, progress: Callable[[str], None] | None) -> LearnResult:
     from vil_app.demo.format import load_demo
     from vil_app.objects import get_category
     from vil_app.pipeline import learn_viz as lv

@@ -1,0 +1,27 @@
+"""Torch's thread count, pinned while a stage runs.
+
+Torch splits a reduction across its threads, so the float result of one computation depends on
+how many threads it ran on; `vil-app execute` with 1 thread and with 2 chose different grasp
+refinements from the same seed, and then different trial outcomes. Stages pin the count from
+their config so that a seed gives the same result on any core count (and under any
+``OMP_NUM_THREADS``)."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import torch
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with ``n`` torch threads; the previous count is restored after it."""
+    if n < 1:
+        raise ValueError(f"torch threads must be at least 1, got {n}")
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
