@@ -117,6 +117,11 @@ class ExecuteConfig:
     """The source pushed farther than this (m) by the approach: the trial fails as collision_at_approach."""
     lift_check_height: float = 0.05
     """Grasp success: the source rose at least this much above its start and moves with the hand."""
+    max_grasp_drift_m: float = 0.05
+    """... and it shifted in the hand by less than this (m) during the lift. A smaller shift is
+    corrected above the goal, where the robot looks at the source in its hand (``locate_in_hand``);
+    with 3 cm, two pour_mug and place_bottle trials of 8 had failed as slipped_in_hand at 3.1 and
+    3.2 cm, the source lifted 7 cm."""
     vmp_waypoints: int = 14
     check_height: float = 0.06
     """The transport ends this far (m) above the goal; from there a straight line to the goal."""
@@ -831,7 +836,7 @@ class Executor:
             drift = invert_T(T_rel0) @ invert_T(T_palm1) @ sim.object_pose("source")
             report.metrics["lift_m"] = float(lifted)
             report.metrics["grasp_drift_m"] = float(np.linalg.norm(drift[:3, 3]))
-            report.grasp_success = bool(lifted > cfg.lift_check_height and np.linalg.norm(drift[:3, 3]) < 0.03)
+            report.grasp_success = bool(lifted > cfg.lift_check_height and np.linalg.norm(drift[:3, 3]) < cfg.max_grasp_drift_m)
             if not report.grasp_success:
                 report.reason = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
                 return self._finish(report, sim)

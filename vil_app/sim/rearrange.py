@@ -197,12 +197,28 @@ class RearrangeTrialConfig:
     retreat: float = 0.1  # m back along -approach after releasing
     preshape_fingers: float = 0.0  # hand pre-shape before closing on the source (as in grasp trials)
     preshape_thumb: float = 0.35
-    held_tolerance: float = 0.05  # m: the source moved less than this in the hand while carried
+    held_contact_m: float = 0.002
+    """Held at the goal: a hand link touches the source (contact separation below this, m). A
+    source that shifted in the hand but is still held is judged by the task check (its pose is
+    corrected above the goal, ``locate_in_hand``), as the robot's ``holds`` does in execute;
+    judged by a 5 cm shift instead, the reference rim grasp of the mug, set down upright in the
+    container, counted as dropped."""
     settle_before_release: float = 0.5  # place: s at the goal before opening (lets a swing die out)
     release_time: float = 0.6  # place: s to open the hand
     place_max_descent: float = 0.03  # place: m below the goal the guarded descent may go
     place_descent_time: float = 0.5  # s for that full descent
     place_press: float = 0.01  # m further down after the first contact (sets a tilted source flat)
+    source_on_support: bool = True
+    """The source stands on a support (a block under its base, as the robot finds it on the table)
+    while the hand closes, gravity on, instead of floating. Closed on a floating mug, 7 of 9
+    place_mug grasps turned the mug 30-70 deg in the hand as soon as gravity came on, yet had
+    held in learn's grasp trials on the table (those close on the resting object)."""
+    support_margin: float = 0.01  # m beyond the source's footprint on each side
+    pregrasp_offset: float = 0.08
+    """m: the open hand starts this far back along its approach axis and moves in (as in the
+    grasp trials); 0 starts it at the grasp pose, around the source."""
+    approach_time: float = 0.35  # s
+    support_rest_time: float = 0.2  # s the source settles on the support before the hand closes
     locate_in_hand: bool = True  # above the goal, correct the hand goal for the source's pose in the hand
     max_in_hand_shift: float = 0.06  # m: larger corrections are not applied (as in execute)
     max_in_hand_turn_deg: float = 45.0
@@ -241,6 +257,14 @@ def _touching(scene: object, a: str, b: str) -> bool:
     return False
 
 
+def _hand_touches(scene: object, hand_links: set[str], name: str, max_separation: float) -> bool:
+    for c in scene.get_contacts():  # type: ignore[attr-defined]
+        names = {body.entity.name for body in c.bodies}
+        if name in names and names & hand_links and any(p.separation < max_separation for p in c.points):
+            return True
+    return False
+
+
 def _slerp_T(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
     from scipy.spatial.transform import Rotation, Slerp
 
@@ -275,7 +299,14 @@ def run_rearrange_trial(
     T_ws0 = make_T(t=T_wt[:3, 3] + np.asarray(cfg.start_offset))
     src = add_mesh_actor(scene, source.mesh, "source", T_ws0, cfg.physics)
     src_body = rigid_body(src)
-    src_body.set_disable_gravity(True)
+    if cfg.source_on_support:
+        lo, hi = np.asarray(source.mesh.bounds, dtype=np.float64)
+        centre = T_ws0[:3, 3] + 0.5 * (lo + hi)
+        footprint = (hi - lo)[:2] + 2.0 * cfg.support_margin
+        add_table(scene, (float(centre[0]), float(centre[1])), (float(footprint[0]), float(footprint[1]), float(T_ws0[2, 3] + lo[2])),
+                  cfg.physics, name="support")
+    else:
+        src_body.set_disable_gravity(True)
     T_wh0 = T_ws0 @ np.asarray(T_src_hand, dtype=np.float64)
     T_goal_src = T_wt @ np.asarray(T_target_source_goal, dtype=np.float64)
     T_wh_goal = T_goal_src @ np.asarray(T_src_hand, dtype=np.float64)
@@ -284,7 +315,8 @@ def run_rearrange_trial(
     T_ref[:3, 3] = T_wh0[:3, 3]
     hand = FloatingHand(scene, cfg.side, cfg.physics)
     hand.T_world_ref = T_ref
-    off0 = hand.offset_for(T_wh0)
+    T_pre = T_wh0 @ make_T(t=[0.0, 0.0, -cfg.pregrasp_offset])
+    off0 = hand.offset_for(T_pre)
     hand.reset(T_ref, off0)
     hand.fingers.set(cfg.preshape_fingers, cfg.preshape_thumb)
     hand.articulation.set_qpos(hand.preshape_qpos(off0, cfg.preshape_fingers, cfg.preshape_thumb))
@@ -304,7 +336,19 @@ def run_rearrange_trial(
                 rec["links"].append([T_from_pose(link.entity_pose) for link in hand.hand_links])
                 rec["phase"].append(phase[0])
 
-    steps(5)
+    steps(round(cfg.support_rest_time / dt) if cfg.source_on_support else 5)
+
+    def move(T_a: np.ndarray, T_b: np.ndarray, seconds: float) -> None:
+        k = max(1, round(seconds / dt))
+        for i in range(k):
+            s = (i + 1) / k
+            s = 10 * s**3 - 15 * s**4 + 6 * s**5
+            hand.set_float_target(hand.offset_for(_slerp_T(T_a, T_b, s)))
+            steps(1)
+
+    if cfg.pregrasp_offset > 0.0:
+        move(T_pre, T_wh0, cfg.approach_time)
+        steps(round(0.05 / dt))
     n = int(0.5 / dt)
     for i in range(n):
         s = (i + 1) / n
@@ -317,15 +361,6 @@ def run_rearrange_trial(
     src_body.set_disable_gravity(False)
     src_body.wake_up()
     steps(round(0.2 / dt))
-    T_palm_src_grasped = invert_T(hand.T_world_palm()) @ T_from_pose(src.pose)
-
-    def move(T_a: np.ndarray, T_b: np.ndarray, seconds: float) -> None:
-        k = max(1, round(seconds / dt))
-        for i in range(k):
-            s = (i + 1) / k
-            s = 10 * s**3 - 15 * s**4 + 6 * s**5
-            hand.set_float_target(hand.offset_for(_slerp_T(T_a, T_b, s)))
-            steps(1)
 
     phase[0] = "transport"
     T_up = T_wh0.copy()
@@ -347,8 +382,7 @@ def run_rearrange_trial(
             move(T_via, T_via_new, cfg.move_time * 0.4)
             T_via = T_via_new
     move(T_via, T_wh_goal, cfg.move_time * 0.6)
-    T_palm_src = invert_T(hand.T_world_palm()) @ T_from_pose(src.pose)
-    held = bool(np.linalg.norm(T_palm_src[:3, 3] - T_palm_src_grasped[:3, 3]) < cfg.held_tolerance)
+    held = _hand_touches(scene, hand.hand_link_names, "source", cfg.held_contact_m)
     phase[0] = task_kind
     if task_kind == "pour":
         steps(round(cfg.hold_time / dt))

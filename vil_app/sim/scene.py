@@ -158,6 +158,7 @@ def add_table(
     centre_xy: tuple[float, float] = (0.7, 0.0),
     size: tuple[float, float, float] = (0.8, 1.2, 0.75),
     cfg: PhysicsConfig = PhysicsConfig(),
+    name: str = "table",
 ) -> sapien.Entity:
     """A static table; ``size`` = (depth x, width y, height z); top surface at z = size[2]."""
     material = sapien.physx.PhysxMaterial(cfg.table_friction, cfg.table_friction, 0.0)
@@ -165,7 +166,7 @@ def add_table(
     half = np.array(size) / 2.0
     b.add_box_collision(sapien.Pose([0, 0, 0]), half_size=half.tolist(), material=material)
     b.set_initial_pose(sapien.Pose([centre_xy[0], centre_xy[1], half[2]]))
-    return b.build_static(name="table")
+    return b.build_static(name=name)
 
 
 def add_ground(scene: sapien.Scene, cfg: PhysicsConfig = PhysicsConfig()) -> sapien.Entity:
