@@ -51,7 +51,11 @@ class PlaceConfig:
     settle_before_release: float = 0.3
     release_seconds: float = 0.5
     retreat: float = 0.08
-    """m back along the hand's approach axis after opening."""
+    """m the open hand moves away after opening."""
+    retreat_along: Literal["approach", "up"] = "up"
+    """Straight up, or back along the hand's approach axis. Backing out along an oblique approach
+    dragged the source over with the opening fingers: of 8 place trials (place_mug 1, 3, 4, 6 and
+    place_bottle 0, 3, 6, 7 of seed 0) 5 succeeded backing out and 7 going up."""
     retreat_seconds: float = 0.6
     settle_seconds: float = 1.0
     """s after the retreat before the rest check (the retreat can nudge the source and the target)."""
@@ -896,7 +900,9 @@ class Executor:
         T_now = sim.link_pose(palm)
         try:
             n = self.cfg.straight_line_steps
-            sim.execute_hand_poses(self.side, _line(T_now, T_now @ make_T(t=[0.0, 0.0, -pc.retreat]), n),
+            T_away = (T_now @ make_T(t=[0.0, 0.0, -pc.retreat]) if pc.retreat_along == "approach"
+                      else make_T(t=[0.0, 0.0, pc.retreat]) @ T_now)
+            sim.execute_hand_poses(self.side, _line(T_now, T_away, n),
                                    [pc.retreat_seconds / n] * n)
         except VilError:
             report.metrics["retreat"] = "unreachable"

@@ -194,7 +194,9 @@ class RearrangeTrialConfig:
     """place: s after the retreat; the check looks at the source's motion over the last second.
     (With 1 s, 5 of 8 place_mug trials failed as not_at_rest: the retreat had nudged the source
     and the container, and the source, upright inside, was still sliding 7 mm.)"""
-    retreat: float = 0.1  # m back along -approach after releasing
+    retreat: float = 0.1  # m the open hand moves away after releasing
+    retreat_along: Literal["approach", "up"] = "up"
+    """Straight up, or back along the hand's approach axis (as execute's ``PlaceConfig``)."""
     preshape_fingers: float = 0.0  # hand pre-shape before closing on the source (as in grasp trials)
     preshape_thumb: float = 0.35
     held_contact_m: float = 0.002
@@ -411,7 +413,8 @@ def run_rearrange_trial(
             s = (i + 1) / n
             hand.fingers.set(1.0 - s, 1.0 - s)  # fully open: a thumb left raised drags the source out on the retreat
             steps(1)
-        T_back = T_wh_goal @ make_T(t=[0.0, 0.0, -cfg.retreat])
+        T_back = (T_wh_goal @ make_T(t=[0.0, 0.0, -cfg.retreat]) if cfg.retreat_along == "approach"
+                  else make_T(t=[0.0, 0.0, cfg.retreat]) @ T_wh_goal)
         move(T_wh_goal, T_back, 0.5)
         traj = []
         for _ in range(int(cfg.release_rest_time / dt)):
