@@ -57,3 +57,16 @@ def test_a_mesh_below_the_table_is_a_clear_error() -> None:
     mesh = _capsule_in_world(0.5, 0.0, 0.40)  # wholly under a table top at 0.75
     with pytest.raises(VilError, match="cannot be cut at the table"):
         MeshGraspChecker(mesh, GraspCheckConfig(), "right", 0.75)
+
+
+def test_a_closed_hand_touching_the_object_beside_fails_the_check() -> None:
+    table = 0.75
+    mesh = _capsule_in_world(0.55, -0.2, table)
+    T_world_base = make_T(t=[0.55, -0.2, table + 0.008])
+    # the side grasp approaches along world +x: its fingers curl round the far (+x) side
+    near = trimesh.creation.box(bounds=[[0.55 + 0.035, -0.28, table], [0.55 + 0.10, -0.12, table + 0.15]])
+    far = near.copy().apply_translation([0.25, 0.0, 0.0])
+    blocked = MeshGraspChecker(mesh, LIGHT, "right", table, obstacles_world=(near,)).check(T_world_base @ SIDE, 0)
+    assert not blocked.success and blocked.reason == "obstacle_contact"
+    clear = MeshGraspChecker(mesh, LIGHT, "right", table, obstacles_world=(far,)).check(T_world_base @ SIDE, 0)
+    assert clear.success, clear.reason

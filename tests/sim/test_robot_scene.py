@@ -50,6 +50,19 @@ def test_execute_hand_poses_tracks_ik_waypoints() -> None:
         sim.plan_hand_poses("right", [make_T(R_down, [1.8, -0.2, 0.9])])
 
 
+def test_a_fast_joint_move_is_slowed_to_the_velocity_limits() -> None:
+    sim = RobotSim()
+    names = sim.arm("right").joint_names
+    q0 = np.array([sim.qpos()[n] for n in names])
+    j = names.index("ArmR7_Wri1")
+    q1 = q0.copy()
+    q1[j] += 0.5  # half a radian of the wrist asked in 0.05 s: 10 rad/s, its URDF limit is 2 rad/s
+    res = sim.track_arm("right", q1[None], [0.05])
+    limit = sim.cfg.joint_speed_fraction * sim.robot.velocity_limits["ArmR7_Wri1"]
+    assert res.steps * sim.dt >= 0.5 / limit - sim.dt
+    assert abs(sim.qpos()["ArmR7_Wri1"] - q1[j]) < 0.05  # PD lag 0.1 s after the end
+
+
 @pytest.mark.slow
 def test_robot_hand_grasps_and_lifts_cylinder() -> None:
     sim = RobotSim()

@@ -709,7 +709,10 @@ class Executor:
         checker = None
         if cfg.grasp_check.enabled:
             try:
-                checker = MeshGraspChecker(src_mesh, cfg.grasp_check, self.side, z_table, seed=index)
+                # the target beside the source, as the hull of its completed cloud
+                target_hull = trimesh.PointCloud(tgt_cloud).convex_hull
+                checker = MeshGraspChecker(src_mesh, cfg.grasp_check, self.side, z_table, seed=index,
+                                           obstacles_world=(target_hull,))
             except VilError as e:  # a reconstruction that cannot be cut into a closed body: no checks
                 report.metrics["grasp_check_error"] = str(e)
                 if self.rec is not None:

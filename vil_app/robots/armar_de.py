@@ -144,6 +144,12 @@ class ArmarDESim:
 
         return pin.buildModelFromUrdf(str(self.urdf_path))
 
+    @cached_property
+    def velocity_limits(self) -> dict[str, float]:
+        """Joint name -> the URDF's velocity limit (rad/s, or m/s for prismatic joints)."""
+        m = self.pin_model
+        return {m.names[i]: float(m.velocityLimit[m.joints[i].idx_v]) for i in range(1, m.njoints)}
+
     def joint_names(self) -> list[str]:
         m = self.pin_model
         return [m.names[i] for i in range(1, m.njoints)]

@@ -31,6 +31,7 @@ from vil_app.sim.scene import (
     T_from_pose,
     add_mesh_actor,
     add_table,
+    cached_mesh_file,
     make_scene,
     pose_from_T,
     rigid_body,
@@ -39,6 +40,7 @@ from vil_app.sim.scene import (
 Reason = Literal[
     "success",
     "collision_at_approach",
+    "obstacle_contact",
     "no_contact",
     "slipped_during_lift",
     "dropped_during_shake",
@@ -120,11 +122,14 @@ class GraspTrialWorld:
     same trial: a fresh scene makes a trial a pure function of (object, pose, config, seed)."""
 
     def __init__(self, obj: ObjectInstance, cfg: GraspTrialConfig = GraspTrialConfig(),
-                 R_world_obj: np.ndarray | None = None) -> None:
+                 R_world_obj: np.ndarray | None = None, obstacles: tuple[trimesh.Trimesh, ...] = ()) -> None:
         """``R_world_obj``: the object's orientation (default: its own frame, z up); with
-        ``cfg.on_table`` the table's top touches its lowest point."""
+        ``cfg.on_table`` the table's top touches its lowest point. ``obstacles``: meshes in the
+        object's frame (the other objects beside it) added as static convex hulls; a hand that
+        touches one once closed fails the trial (``obstacle_contact``)."""
         self.cfg = cfg
         self.obj = obj
+        self.obstacles = tuple(obstacles)
         R = np.eye(3) if R_world_obj is None else np.asarray(R_world_obj, dtype=np.float64)
         self.T_world_obj0 = make_T(R, [0.0, 0.0, cfg.object_height])
         self.table_top = float(cfg.object_height + np.min(np.asarray(obj.mesh.vertices) @ R[2]))
@@ -139,19 +144,26 @@ class GraspTrialWorld:
         if cfg.on_table:
             # a slab whose top is at the object's lowest point, wide enough for any approach
             add_table(self.scene, (0.0, 0.0), (1.0, 1.0, self.table_top), cfg.physics)
+        for k, mesh in enumerate(self.obstacles):
+            hull = mesh.convex_hull.copy().apply_transform(self.T_world_obj0)
+            b = self.scene.create_actor_builder()
+            b.add_convex_collision_from_file(str(cached_mesh_file(hull)))
+            b.build_static(name=f"obstacle_{k}")
         self.dt = self.scene.get_timestep()
 
     # ---- helpers -------------------------------------------------------------------------
     def _T_obj(self) -> np.ndarray:
         return T_from_pose(self.actor.pose)
 
-    def contact_links(self, max_separation: float = 0.002) -> tuple[str, ...]:
+    def contact_links(self, max_separation: float = 0.002, with_name: str = "object") -> tuple[str, ...]:
+        """Hand links touching the body ``with_name`` (entity names starting with it)."""
         names = set()
         for c in self.scene.get_contacts():
             ents = [b.entity.name for b in c.bodies]
-            if "object" not in ents:
+            hit = [e for e in ents if e.startswith(with_name)]
+            if not hit:
                 continue
-            other = ents[1] if ents[0] == "object" else ents[0]
+            other = ents[1] if ents[0] == hit[0] else ents[0]
             if other in self.hand.hand_link_names and any(p.separation < max_separation for p in c.points):
                 names.add(other)
         return tuple(sorted(names))
@@ -240,6 +252,8 @@ class GraspTrialWorld:
             step(1, "close")
         step(int(cfg.settle_time / self.dt), "close")
         contacts = self.contact_links()
+        if self.obstacles and self.contact_links(with_name="obstacle_"):
+            return finish("obstacle_contact", contacts=contacts)
         T_palm_obj_ref = invert_T(self.hand.T_world_palm()) @ self._T_obj()
         closing = _drift(T_palm_obj_ref, T_palm_obj_open)
         self.body.set_disable_gravity(False)
@@ -383,7 +397,11 @@ class MeshGraspChecker:
     collision geometry is prepared on the first check."""
 
     def __init__(self, mesh_world: trimesh.Trimesh, cfg: GraspCheckConfig, side: str, table_height: float,
-                 seed: int = 0) -> None:
+                 seed: int = 0, obstacles_world: tuple[trimesh.Trimesh, ...] = ()) -> None:
+        """``obstacles_world``: the other objects on the table (world-frame meshes, e.g. the
+        target's completion); a grasp whose closed hand touches one fails (in one place_mug
+        trial the index finger closed on the container beside the mug, and the robot lifted
+        nothing where the check without it had held)."""
         z_cut = max(float(mesh_world.bounds[0][2]) + cfg.base_cut, table_height)
         lo, hi = mesh_world.bounds
         keep = trimesh.creation.box(bounds=[[lo[0] - 0.01, lo[1] - 0.01, z_cut], [hi[0] + 0.01, hi[1] + 0.01, hi[2] + 0.01]])
@@ -395,10 +413,12 @@ class MeshGraspChecker:
         cut.apply_translation(-self.T_world_ref[:3, 3])
         self.obj = ObjectInstance("reconstruction", "reconstruction", cut, {})
         self.trial_cfg = replace(cfg.trial, side=side, on_table=True)
+        T_ref_world = invert_T(self.T_world_ref)
+        self.obstacles = tuple(m.copy().apply_transform(T_ref_world) for m in obstacles_world)
         self.seed = seed
         self._world: GraspTrialWorld | None = None
 
     def check(self, T_world_palm: np.ndarray, index: int) -> GraspTrialResult:
         if self._world is None:
-            self._world = GraspTrialWorld(self.obj, self.trial_cfg)
+            self._world = GraspTrialWorld(self.obj, self.trial_cfg, obstacles=self.obstacles)
         return self._world.run(invert_T(self.T_world_ref) @ T_world_palm, trial_seed(self.seed, index))

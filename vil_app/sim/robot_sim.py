@@ -61,6 +61,11 @@ class RobotSceneConfig:
     keyframe: str = "look_at_table"
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     seed: int = 0
+    joint_speed_fraction: float = 0.5
+    """Tracked trajectories are slowed where a segment would move a joint faster on average than
+    this fraction of its URDF velocity limit (a clamped spline's peak speed runs above the
+    segment average). Without it an IK branch change inside a transport swung the wrist at
+    ~10 rad/s and threw a held bottle 2.5 m."""
 
 
 @dataclass(frozen=True)
@@ -233,6 +238,9 @@ class RobotSim:
         d = np.asarray(durations, dtype=np.float64).reshape(-1)
         if len(d) != len(Q) - 1 or np.any(d <= 0):
             raise VilError(f"need one positive duration per waypoint, got {d.tolist()} for {len(Q) - 1} waypoints")
+        limits = self.robot.velocity_limits
+        v_max = self.cfg.joint_speed_fraction * np.array([limits.get(n, np.inf) for n in names])
+        d = np.maximum(d, np.max(np.abs(np.diff(Q, axis=0)) / v_max, axis=1))
         times = np.concatenate([[0.0], np.cumsum(d)])
         spline = CubicSpline(times, Q, bc_type="clamped")
         idx = [self.joint_index[n] for n in names]
