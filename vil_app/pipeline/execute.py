@@ -178,7 +178,7 @@ class ExecuteConfig:
     """Log the robot and objects to the recording every this many physics steps."""
     threads: int = 1
     """Torch threads for a trial's reconstruction, transfer and scoring, pinned so that a seed
-    gives the same trials on any machine (see vil_app.threads)."""
+    gives the same trials on any core count (see vil_app.threads)."""
 
 
 @dataclass

@@ -170,7 +170,7 @@ class LearnConfig:
     workers: int = 2  # processes for the simulated trials
     threads: int = 1
     """Torch threads for perception, reconstruction and transfer, pinned so that a seed learns
-    the same skill on any machine (see vil_app.threads)."""
+    the same skill on any core count (see vil_app.threads)."""
     mimo_variant: str = "mimo4"
     mimo_weights_dir: str = ""
     """Folder of ``<category>_<variant>.pt`` MIMO weights; empty = the shipped vil_app/weights/mimo."""
