@@ -13,12 +13,14 @@ from collections.abc import Iterator
 
 import torch
 
+from vil_app.errors import VilError
+
 
 @contextlib.contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """Run the block with ``n`` torch threads; the previous count is restored after it."""
     if n < 1:
-        raise ValueError(f"torch threads must be at least 1, got {n}")
+        raise VilError(f"threads must be at least 1, got {n}")
     old = torch.get_num_threads()
     torch.set_num_threads(n)
     try:

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
+from vil_app.errors import VilError
 from vil_app.geometry.se3 import make_T
 from vil_app.sim.grasp_trial import GraspCheckConfig, GraspTrialConfig, MeshGraspChecker
 from vil_app.sim.scene import PhysicsConfig
@@ -50,10 +52,6 @@ def test_a_mesh_through_the_table_is_cut_at_the_table() -> None:
 
 
 def test_a_mesh_below_the_table_is_a_clear_error() -> None:
-    import pytest
-
-    from vil_app.errors import VilError
-
     mesh = _capsule_in_world(0.5, 0.0, 0.40)  # wholly under a table top at 0.75
     with pytest.raises(VilError, match="cannot be cut at the table"):
         MeshGraspChecker(mesh, GraspCheckConfig(), "right", 0.75)

@@ -7,7 +7,7 @@ import trimesh
 
 from vil_app.geometry.se3 import make_T, rotvec_to_matrix
 from vil_app.objects.base import ObjectInstance
-from vil_app.sim.rearrange import check_place, check_pour, rim_radius
+from vil_app.sim.rearrange import check_place, check_pour, retreat_pose, rim_radius
 
 
 def _open_cylinder(name: str, radius: float, height: float, wall: float) -> ObjectInstance:
@@ -81,3 +81,12 @@ def test_inner_footprint_of_rounded_boxes() -> None:
         T_box = make_T(t=[0.6, 0.1, 0.75])
         assert check_place(mug, box, make_T(t=[0.6, 0.1, 0.762]), T_box).success
         assert not check_place(mug, box, make_T(t=[0.6 + half[0], 0.1, 0.762]), T_box).success
+
+
+def test_retreat_goes_up_or_back_along_the_approach() -> None:
+    # an oblique approach: the hand's z axis points down and forwards
+    T = make_T(rotvec_to_matrix([0.0, np.radians(135.0), 0.0]), [0.6, 0.0, 0.9])
+    up = retreat_pose(T, 0.08, "up")
+    assert np.allclose(up[:3, :3], T[:3, :3]) and np.allclose(up[:3, 3] - T[:3, 3], [0.0, 0.0, 0.08])
+    back = retreat_pose(T, 0.08, "approach")
+    assert np.allclose(back[:3, 3] - T[:3, 3], -0.08 * T[:3, 2])

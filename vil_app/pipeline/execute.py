@@ -32,6 +32,7 @@ from vil_app.motion.ik import IKConfig
 from vil_app.pipeline.target_completion import TargetCompletionConfig, complete_target
 from vil_app.rendering.noise import DepthNoise, apply_depth_noise
 from vil_app.sim.grasp_trial import GraspCheckConfig, MeshGraspChecker
+from vil_app.sim.rearrange import retreat_pose
 
 
 @dataclass(frozen=True)
@@ -880,7 +881,7 @@ class Executor:
     def _set_down(self, sim: Any, T_goal: np.ndarray, report: TrialReport) -> list[np.ndarray]:
         """Place: lower the hand until the source touches something (a guarded move, as with a
         wrist force sensor; here the simulator's contacts), press a little further, open the hand,
-        back it out along its approach axis and let the source come to rest. Returns the source's
+        move it away (``place.retreat_along``) and let the source come to rest. Returns the source's
         poses over ``place.rest_seconds`` after ``place.settle_seconds``, as learn's
         rearrangement trials do. (Opened where the transport ended, a mug fell the last 3 cm into
         the container and was still moving when checked.)"""
@@ -903,9 +904,7 @@ class Executor:
         T_now = sim.link_pose(palm)
         try:
             n = self.cfg.straight_line_steps
-            T_away = (T_now @ make_T(t=[0.0, 0.0, -pc.retreat]) if pc.retreat_along == "approach"
-                      else make_T(t=[0.0, 0.0, pc.retreat]) @ T_now)
-            sim.execute_hand_poses(self.side, _line(T_now, T_away, n),
+            sim.execute_hand_poses(self.side, _line(T_now, retreat_pose(T_now, pc.retreat, pc.retreat_along), n),
                                    [pc.retreat_seconds / n] * n)
         except VilError:
             report.metrics["retreat"] = "unreachable"

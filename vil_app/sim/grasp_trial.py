@@ -129,9 +129,11 @@ class GraspTrialWorld:
         touches one once closed fails the trial (``obstacle_contact``)."""
         self.cfg = cfg
         self.obj = obj
-        self.obstacles = tuple(obstacles)
         R = np.eye(3) if R_world_obj is None else np.asarray(R_world_obj, dtype=np.float64)
         self.T_world_obj0 = make_T(R, [0.0, 0.0, cfg.object_height])
+        # hull files written once: every trial builds a fresh scene
+        self.obstacle_files = tuple(str(cached_mesh_file(m.convex_hull.copy().apply_transform(self.T_world_obj0)))
+                                    for m in obstacles)
         self.table_top = float(cfg.object_height + np.min(np.asarray(obj.mesh.vertices) @ R[2]))
         self._build()
 
@@ -144,10 +146,9 @@ class GraspTrialWorld:
         if cfg.on_table:
             # a slab whose top is at the object's lowest point, wide enough for any approach
             add_table(self.scene, (0.0, 0.0), (1.0, 1.0, self.table_top), cfg.physics)
-        for k, mesh in enumerate(self.obstacles):
-            hull = mesh.convex_hull.copy().apply_transform(self.T_world_obj0)
+        for k, path in enumerate(self.obstacle_files):
             b = self.scene.create_actor_builder()
-            b.add_convex_collision_from_file(str(cached_mesh_file(hull)))
+            b.add_convex_collision_from_file(path)
             b.build_static(name=f"obstacle_{k}")
         self.dt = self.scene.get_timestep()
 
@@ -252,7 +253,7 @@ class GraspTrialWorld:
             step(1, "close")
         step(int(cfg.settle_time / self.dt), "close")
         contacts = self.contact_links()
-        if self.obstacles and self.contact_links(with_name="obstacle_"):
+        if self.obstacle_files and self.contact_links(with_name="obstacle_"):
             return finish("obstacle_contact", contacts=contacts)
         T_palm_obj_ref = invert_T(self.hand.T_world_palm()) @ self._T_obj()
         closing = _drift(T_palm_obj_ref, T_palm_obj_open)

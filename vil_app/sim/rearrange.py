@@ -251,20 +251,21 @@ class RearrangeTrialResult:
     trace: RearrangeTrace | None = None
 
 
-def _touching(scene: object, a: str, b: str) -> bool:
+def _touching(scene: object, name: str, others: set[str], max_separation: float = 1e-3) -> bool:
+    """Whether the body ``name`` touches one of ``others`` (contact separation below ``max_separation``)."""
     for c in scene.get_contacts():  # type: ignore[attr-defined]
         names = {body.entity.name for body in c.bodies}
-        if names == {a, b} and any(p.separation < 1e-3 for p in c.points):
+        if name in names and (names - {name}) & others and any(p.separation < max_separation for p in c.points):
             return True
     return False
 
 
-def _hand_touches(scene: object, hand_links: set[str], name: str, max_separation: float) -> bool:
-    for c in scene.get_contacts():  # type: ignore[attr-defined]
-        names = {body.entity.name for body in c.bodies}
-        if name in names and names & hand_links and any(p.separation < max_separation for p in c.points):
-            return True
-    return False
+def retreat_pose(T_world_palm: np.ndarray, distance: float, along: Literal["approach", "up"]) -> np.ndarray:
+    """Where the open hand goes after releasing: ``distance`` m back along its approach axis, or
+    straight up."""
+    if along == "approach":
+        return T_world_palm @ make_T(t=[0.0, 0.0, -distance])
+    return make_T(t=[0.0, 0.0, distance]) @ T_world_palm
 
 
 def _slerp_T(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
@@ -384,7 +385,7 @@ def run_rearrange_trial(
             move(T_via, T_via_new, cfg.move_time * 0.4)
             T_via = T_via_new
     move(T_via, T_wh_goal, cfg.move_time * 0.6)
-    held = _hand_touches(scene, hand.hand_link_names, "source", cfg.held_contact_m)
+    held = _touching(scene, "source", hand.hand_link_names, cfg.held_contact_m)
     phase[0] = task_kind
     if task_kind == "pour":
         steps(round(cfg.hold_time / dt))
@@ -396,7 +397,7 @@ def run_rearrange_trial(
         k = round(cfg.place_descent_time / dt)
         depth, touched_at = 0.0, None
         for i in range(k):
-            if touched_at is None and _touching(scene, "source", "target"):
+            if touched_at is None and _touching(scene, "source", {"target"}):
                 touched_at = depth
             if touched_at is not None and depth >= touched_at + cfg.place_press:
                 break
@@ -413,9 +414,7 @@ def run_rearrange_trial(
             s = (i + 1) / n
             hand.fingers.set(1.0 - s, 1.0 - s)  # fully open: a thumb left raised drags the source out on the retreat
             steps(1)
-        T_back = (T_wh_goal @ make_T(t=[0.0, 0.0, -cfg.retreat]) if cfg.retreat_along == "approach"
-                  else make_T(t=[0.0, 0.0, cfg.retreat]) @ T_wh_goal)
-        move(T_wh_goal, T_back, 0.5)
+        move(T_wh_goal, retreat_pose(T_wh_goal, cfg.retreat, cfg.retreat_along), 0.5)
         traj = []
         for _ in range(int(cfg.release_rest_time / dt)):
             steps(1)

@@ -81,6 +81,8 @@ class RobotSim:
     """A SAPIEN world with ARMAR-DE, a table and objects."""
 
     def __init__(self, cfg: RobotSceneConfig = RobotSceneConfig(), robot: ArmarDESim | None = None) -> None:
+        if cfg.joint_speed_fraction <= 0.0:
+            raise VilError(f"joint_speed_fraction must be above 0, got {cfg.joint_speed_fraction}")
         self.cfg = cfg
         self.robot = robot or ArmarDESim()
         self.rng = np.random.default_rng(cfg.seed)
