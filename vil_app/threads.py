@@ -16,11 +16,16 @@ import torch
 from vil_app.errors import VilError
 
 
+def check_threads(n: int) -> None:
+    """A thread count a stage can run with (VilError otherwise), checked before it writes anything."""
+    if n < 1:
+        raise VilError(f"threads must be at least 1, got {n}")
+
+
 @contextlib.contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """Run the block with ``n`` torch threads; the previous count is restored after it."""
-    if n < 1:
-        raise VilError(f"threads must be at least 1, got {n}")
+    check_threads(n)
     old = torch.get_num_threads()
     torch.set_num_threads(n)
     try:

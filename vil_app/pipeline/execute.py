@@ -936,10 +936,12 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
     from vil_app.pipeline.skill import Skill
     from vil_app.robots import get_robot
     from vil_app.viz.blueprint import send_blueprint
+    from vil_app.threads import check_threads
     from vil_app.viz.core import close_recording, open_recording
 
     robot = get_robot(cfg.robot)  # an unknown robot is refused first, listing the known ones
     robot.keyframe(cfg.keyframe)  # so is an unknown start pose (VilError listing the known ones)
+    check_threads(cfg.threads)
     skill = Skill.load(skill_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
