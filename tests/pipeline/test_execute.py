@@ -1,5 +1,6 @@
-"""`vil-app execute` end to end on tiny settings: a skill learned from the bundled pour_mug demo
-with the shipped MIMO weights, one trial with the robot in SAPIEN, the report and the recording."""
+"""`vil-app execute` end to end on tiny settings: skills learned from the bundled pour_mug and
+place_mug demos with the shipped MIMO weights, trials with the robot in SAPIEN (a place task
+through the set-down and the place check), the report and the recording."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from vil_app.errors import VilError
 from vil_app.paths import REPO_ROOT
 from vil_app.pipeline.execute import ExecuteConfig, run_execute
 from vil_app.pipeline.learn import LearnConfig, learn
+from vil_app.pipeline.skill import Skill
 from vil_app.viz.core import read_entity_paths
 
 TINY_LEARN = [
@@ -24,7 +26,7 @@ TINY_LEARN = [
     "sim.record_trials=1", "sim.relevance=grasp", "reconstruction.n_points=500", "gmm.k_max=2",
     "gmm.n_init=2", "gmm.robust_copies=2",
 ]
-TINY_EXECUTE = ["trials=1", "grasp_samples=4", "use_evaluator=false", "object_transfer_iters=10",
+TINY_EXECUTE = ["trials=1", "grasp_samples=4", "skill_grasps=2", "use_evaluator=false", "object_transfer_iters=10",
                 "object_transfer_starts=2", "grasp_transfer_iters=5", "completion_points=500"]
 
 
@@ -45,8 +47,10 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     assert t.reason == "success" or not t.rearrange_success
     assert {"scene", "perception"} <= set(t.timings)
     if t.reason != "segmentation_failed":  # candidates were checked against the reconstruction and table
-        # 4 sampled grasps, each with at most grasp_yaw_tries turns where the source looks symmetric
-        assert 4 <= t.metrics["grasp_candidates"] <= 4 * cfg.grasp_yaw_tries
+        # 4 sampled grasps and (at most) 2 of the skill's, each with at most grasp_yaw_tries turns
+        # where the source looks symmetric
+        n = 4 + min(2, len(Skill.load(skill_dir).grasps))
+        assert n <= t.metrics["grasp_candidates"] <= n * cfg.grasp_yaw_tries
         assert 0 <= t.metrics["feasible_grasps"] <= t.metrics["grasp_candidates"]
     if "grasp_checks" in t.metrics:  # reachable candidates were tried on the reconstruction first
         assert 0 <= t.metrics["grasp_checks"] <= cfg.grasp_check.max_checks
@@ -87,6 +91,32 @@ def test_same_seed_same_outcome(skill_dir: Path, tmp_path: Path) -> None:
     # torch's thread count is pinned per trial: the chosen grasp (and its loss) is the same too
     assert a.metrics.get("grasp_descriptor_loss") == b.metrics.get("grasp_descriptor_loss")
     assert a.metrics.get("grasp_checks") == b.metrics.get("grasp_checks")
+
+
+# what check_place can say of a source carried to the goal and set down
+PLACE_REASONS = {"success", "not_upright", "outside_container", "not_inside", "penetration", "not_at_rest"}
+
+
+@pytest.mark.slow
+def test_place_trials_set_the_source_down(tmp_path: Path) -> None:
+    skill = tmp_path / "skill"
+    learn([REPO_ROOT / "demos" / "place_mug"], load_config(LearnConfig, None, TINY_LEARN), skill)
+    cfg = load_config(ExecuteConfig, None, [*TINY_EXECUTE, "trials=2"])
+    rep = run_execute(skill, cfg, tmp_path / "run", progress=False)
+    carried = [t for t in rep.trials if t.grasp_success and t.reason not in ("dropped_in_transport", "unreachable")]
+    assert carried, [t.reason for t in rep.trials]  # at least one of two trials got the mug to the container
+    for t in carried:
+        assert t.reason in PLACE_REASONS
+        assert t.rearrange_success == (t.reason == "success")
+        # the guarded descent ran, the hand let go and moved away, and the target was watched
+        assert 0.0 <= t.metrics["lowered_m"] <= cfg.place.max_descent + cfg.place.press + 1e-6
+        assert t.metrics.get("retreat") != "unreachable"
+        assert t.metrics["target_moved_m"] >= 0.0
+        # the transport ended above the goal, the mug clear of the container's rim
+        assert t.metrics["above_goal_m"] >= cfg.check_height - 1e-6
+        assert {"tilt_deg", "penetration", "rest_motion"} <= set(t.metrics)
+    ents = read_entity_paths(tmp_path / "run" / "execute.rrd")
+    assert "/execute/place" in ents
 
 
 def test_unknown_robot_and_missing_skill(tmp_path: Path) -> None:

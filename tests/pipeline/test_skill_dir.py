@@ -61,3 +61,18 @@ def test_other_version_and_missing_files(tmp_path: Path) -> None:
         Skill.load(tmp_path / "s")
     with pytest.raises(VilError, match="does not exist"):
         Skill.load(tmp_path / "nothing")
+
+
+def test_candidate_grasps_put_the_fitted_grasps_first() -> None:
+    sk = _skill()
+    G = sk.candidate_grasps(5, 4, np.random.default_rng(1))
+    assert G.shape == (9, 4, 4)
+    # four of the twelve fitted grasps, spread from the first to the last, then five GMM draws
+    assert np.array_equal(G[0], sk.grasps[0]) and np.array_equal(G[3], sk.grasps[-1])
+    assert all(any(np.array_equal(g, h) for h in sk.grasps) for g in G[:4])
+    assert np.array_equal(G[4:], sk.sample_grasps(5, np.random.default_rng(1)))
+    assert len(sk.candidate_grasps(0, 100, np.random.default_rng(0))) == 12  # at most all of them
+    with pytest.raises(VilError, match="both 0"):
+        sk.candidate_grasps(0, 0, np.random.default_rng(0))
+    with pytest.raises(VilError, match=">= 0"):
+        sk.candidate_grasps(-1, 2, np.random.default_rng(0))

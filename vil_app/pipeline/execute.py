@@ -81,6 +81,9 @@ class ExecuteConfig:
     grasp_samples: int = 24
     """Grasps drawn from the skill's GMM per trial (where the source is symmetric, each with its
     ``grasp_yaw_tries`` turns)."""
+    skill_grasps: int = 24
+    """The skill's own grasps (those the GMM was fitted to, which held in learn's trials) that
+    join the GMM draws as candidates, at most this many."""
     use_evaluator: bool = True
     xi: float = 0.9
     """Refine a grasp when the evaluator's success probability is below this."""
@@ -113,8 +116,8 @@ class ExecuteConfig:
     approach_options: int = 6
     """Free approach paths tried per grasp (in the planner's order) until IK follows one."""
     max_joint_step: float = 1.0
-    """A grasp whose approach needs a larger joint step (rad) between two waypoints (an arm
-    reconfiguration, swinging it through the scene) is passed over."""
+    """A grasp whose approach or transport needs a larger joint step (rad) between two waypoints
+    (an arm reconfiguration, swinging it through the scene) is passed over."""
     approach_waypoints: int = 12
     """Poses of the movement primitive's approach to the hover pose (when that path is free)."""
     approach_seconds: float = 3.0
@@ -129,7 +132,12 @@ class ExecuteConfig:
     3.2 cm, the source lifted 7 cm."""
     vmp_waypoints: int = 14
     check_height: float = 0.06
-    """The transport ends this far (m) above the goal; from there a straight line to the goal."""
+    """The transport ends at least this far (m) above the goal; from there a straight line to the goal."""
+    transport_clearance: float = 0.02
+    """Where the carried source is over the target, the transport holds its lowest point this far
+    (m) above the target's highest (``motion.transport``), so that it enters only from above."""
+    transport_margin: float = 0.04
+    """The source is over the target where within this distance (m, plan view) of it."""
     locate_in_hand: bool = True
     """Above the goal, look at the held source and correct the goal for how it sits in the hand."""
     look_seconds: float = 0.4
@@ -505,7 +513,7 @@ class Executor:
         from vil_app.motion.vmp import ViaPoint
         from vil_app.pipeline.trial_scene import make_trial_scene, trial_instances
         from vil_app.sim.rearrange import check_place, check_pour
-        from vil_app.sim.robot_sim import RobotSceneConfig, RobotSim
+        from vil_app.sim.robot_sim import ReconfigurationError, RobotSceneConfig, RobotSim
 
         cfg, skill = self.cfg, self.skill
         rng = np.random.default_rng([cfg.seed, index])
@@ -585,7 +593,7 @@ class Executor:
                               grasp_iters=cfg.grasp_transfer_iters, placement_iters=cfg.placement_transfer_iters,
                               seed=int(rng.integers(1 << 31)),
                               registration=RegistrationConfig(enabled=cfg.register_frames))
-        G = skill.sample_grasps(cfg.grasp_samples, rng)
+        G = skill.candidate_grasps(cfg.grasp_samples, cfg.skill_grasps, rng)
         table_plane = np.append(obs.table.normal, obs.table.offset)
         src_view = ViewEvidence(src_partial, T_wc[:3, 3], table_plane)
         tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, src_cloud, tcfg,
@@ -624,6 +632,7 @@ class Executor:
         # Approach paths: the primitive to the hover pose where free, else over the objects
         from vil_app.grasping.collision import hand_spheres
         from vil_app.motion.approach import HandPathChecker, approach_paths, densify, hover_pose
+        from vil_app.motion.transport import TransportClearance
 
         off, inv_off = self.T_palm_hand, invert_T(self.T_palm_hand)
         T_now = sim.link_pose(f"{self.side}_palm")
@@ -664,6 +673,7 @@ class Executor:
 
         n = cfg.straight_line_steps
         xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
+        tgt_points = np.vstack([tgt_cloud, tgt_partial])
 
         def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray) -> tuple | None:
             """The transport of grasp ``T`` (turned by ``U`` about a symmetric source's axis): the
@@ -684,14 +694,21 @@ class Executor:
                     if arm_transport.first_collision(q_goal) >= 0:
                         counts["arm_collision_at_goal"] += 1
                         continue
-                    T_above = make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal
+                    # the carried source crosses the target's rim above it, and enters from above
+                    clear = TransportClearance(T, src_cloud, tgt_points, cfg.transport_clearance, cfg.transport_margin)
+                    T_above = clear.raised(make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal)
                     vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
-                    poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], cfg.approach.waypoint_spacing)
+                    spacing = cfg.approach.waypoint_spacing
+                    poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], spacing)
+                    poses = densify(T_lift, [clear.raised(P) for P in poses], spacing)
                     try:
-                        # (no reconfiguration check: the source is in the air, and pouring turns the
-                        # wrist close to its limits)
-                        q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted)
-                        q_goal = sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1])
+                        # a jump between IK branches spins a joint through up to 2 pi on the way
+                        # (traced: Elb2 turned 5.7 rad in one step, the bottle was flung 1 m)
+                        q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted, max_joint_step=cfg.max_joint_step)
+                        q_goal = sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1], max_joint_step=cfg.max_joint_step)
+                    except ReconfigurationError:
+                        counts["transport_reconfiguration"] += 1
+                        continue
                     except VilError:
                         counts["goal_ik_failed"] += 1
                         continue
@@ -699,6 +716,7 @@ class Executor:
                         counts["arm_collision_transport"] += 1
                         continue
                     report.metrics["goal_raised_m"] = dz
+                    report.metrics["above_goal_m"] = float(T_above[2, 3] - T_goal[2, 3])
                     return yaw, T_goal, poses, q
             return None
 
@@ -853,8 +871,10 @@ class Executor:
             if cfg.locate_in_hand:
                 axis = tg.T_world_canon[:3, 2] if round_source else None
                 T_goal = self._correct_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, report, axis)
-            sim.execute_hand_poses(self.side, _line(sim.link_pose(f"{self.side}_palm"), T_goal, n),
-                                   [cfg.final_seconds / n] * n)
+            # down from above the goal: a straight line, a waypoint every 2 cm at least
+            T_palm = sim.link_pose(f"{self.side}_palm")
+            n_down = max(n, int(np.ceil(np.linalg.norm(T_goal[:3, 3] - T_palm[:3, 3]) / 0.02)))
+            sim.execute_hand_poses(self.side, _line(T_palm, T_goal, n_down), [cfg.final_seconds / n_down] * n_down)
         except VilError as e:
             report.reason = "unreachable"
             report.metrics["error"] = str(e)

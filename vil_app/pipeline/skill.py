@@ -105,6 +105,21 @@ class Skill:
         """``n`` grasps ``T_canon_hand`` (n, 4, 4) drawn from the GMM."""
         return self.gmm.sample(n, rng)
 
+    def candidate_grasps(self, n_samples: int, n_exemplars: int, rng: np.random.Generator) -> np.ndarray:
+        """Grasp candidates ``T_canon_hand`` for execution: up to ``n_exemplars`` of the grasps
+        the GMM was fitted to (evenly spread over them) followed by ``n_samples`` GMM draws.
+
+        The fitted grasps held in learn's trials; draws between the GMM's modes often do not
+        (on the canonical mug, 24 place_mug grasps held 0.88 of the time again, 40 draws 0.57)."""
+        if n_samples < 0 or n_exemplars < 0:
+            raise VilError(f"grasp counts must be >= 0, got {n_samples} samples and {n_exemplars} exemplars")
+        k = min(n_exemplars, len(self.grasps))
+        idx = np.unique(np.linspace(0, len(self.grasps) - 1, k).round().astype(int)) if k else np.zeros(0, int)
+        out = np.concatenate([self.grasps[idx], self.sample_grasps(n_samples, rng)]) if n_samples else self.grasps[idx]
+        if len(out) == 0:
+            raise VilError("no grasp candidates: grasp_samples and skill_grasps are both 0")
+        return out
+
     # ------------------------------------------------------------------ io
     def save(self, path: str | Path) -> Path:
         """Write the skill files into the (existing, usually temporary) directory ``path``.

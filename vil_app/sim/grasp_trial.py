@@ -68,7 +68,13 @@ class GraspTrialConfig:
     shake_rotation_deg: float = 20.0  # amplitude
     hold_time: float = 0.4  # s
     approach_move_tol: float = 0.006  # m: the object pushed this far while approaching = collision
-    drift_translation: float = 0.02  # m
+    lift_settle_translation: float = 0.05  # m
+    lift_settle_rotation_deg: float = 45.0
+    """Lifting, the object may settle in the grasp this far (palm frame, since closing) and still
+    count as lifted: a mug closed on by its handle on the table turns 30 deg and drops 4 cm as
+    its weight comes on, then hangs as still as one grasped floating, which settles the same way
+    while the hand closes. (With the shake's limits here, 10 of 12 such grasps failed.)"""
+    drift_translation: float = 0.02  # m, during the shake and hold, since the lift
     drift_rotation_deg: float = 15.0
     object_height: float = 0.6  # world z of the floating object's frame
     on_table: bool = False
@@ -105,6 +111,8 @@ class GraspTrialResult:
     cpu_time: float = 0.0  # process CPU seconds (PhysX runs on the calling thread: one core)
     closing_translation: float = float("nan")  # m, the object's shift in the palm frame while the hand closed
     closing_rotation_deg: float = float("nan")
+    settling_translation: float = float("nan")  # m, the object's shift in the palm frame during the lift
+    settling_rotation_deg: float = float("nan")
 
 
 def _drift(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -213,7 +221,7 @@ class GraspTrialWorld:
                     trace["phase"].append(phase)
                     trace["links"].append([T_from_pose(l.entity_pose) for l in link_list])
 
-        closing = (float("nan"), float("nan"))
+        closing = settling = (float("nan"), float("nan"))
 
         def finish(reason: str, drift: tuple[float, float] = (float("nan"), float("nan")), contacts: tuple[str, ...] = ()) -> GraspTrialResult:
             tr = None
@@ -230,6 +238,7 @@ class GraspTrialWorld:
             return GraspTrialResult(
                 reason == "success", reason, drift[0], drift[1], contacts, steps * self.dt,
                 time.perf_counter() - t_wall, steps, tr, time.process_time() - t_cpu, closing[0], closing[1],
+                settling[0], settling[1],
             )
 
         n_app = max(1, round(cfg.approach_time / self.dt))
@@ -275,8 +284,10 @@ class GraspTrialWorld:
             step(1, "lift")
         step(int(0.1 / self.dt), "lift")
         d = drift()
-        if failed(d):
+        if d[0] > cfg.lift_settle_translation or d[1] > cfg.lift_settle_rotation_deg:
             return finish("no_contact" if not contacts else "slipped_during_lift", d, contacts)
+        settling = d
+        T_palm_obj_ref = invert_T(self.hand.T_world_palm()) @ self._T_obj()
 
         T_lifted = T_world_grasp.copy()
         T_lifted[2, 3] += cfg.lift_height

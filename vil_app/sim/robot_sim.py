@@ -42,6 +42,10 @@ with warnings.catch_warnings():
     import sapien
 
 
+class ReconfigurationError(VilError):
+    """A path whose IK solutions jump between branches (``plan_hand_poses``' ``max_joint_step``)."""
+
+
 @dataclass(frozen=True)
 class Descent:
     """How far a guarded descent went (m), where it first touched (None: never), and why it
@@ -282,7 +286,7 @@ class RobotSim:
             if step > max_joint_step:
                 # a jump between IK branches: the tracked spline would swing the arm through the
                 # scene (measured: 2 rad tracking errors and the fingers driven into the table)
-                raise VilError(
+                raise ReconfigurationError(
                     f"waypoint {k} of the {side} hand needs an arm reconfiguration ({step:.2f} rad in one step) "
                     f"at {np.round(np.asarray(T)[:3, 3], 3).tolist()}",
                     stage="execute",
