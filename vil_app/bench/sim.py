@@ -1,10 +1,12 @@
-"""``vil-app bench sim``: grasp-trial speed, grasp-label sanity on the canonical mug, IK
-reachability over table-top grasp poses and the FK/IK round trip."""
+"""``vil-app bench sim``: grasp-trial speed, grasp-label sanity on the canonical mug, the
+reference grasps of mug and bottle under jitter (floating and on a table), IK reachability over
+table-top grasp poses and the FK/IK round trip."""
 
 from __future__ import annotations
 
 import os
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -140,6 +142,27 @@ def run(out_dir: Path, quick: bool = False, seed: int = 0, trials: int = 20) -> 
         results["labels"] = labels
         results["labels_correct"] = int(sum(v["expected"] == v["success"] for v in labels.values()))
         results["labels_total"] = len(labels)
+
+    # -- reference grasps, jittered, floating and on a table ------------------------------------
+    if not quick:
+        from vil_app.sim.grasp_trial import GraspTrialConfig
+        from vil_app.sim.reference_grasps import bottle_body_grasp, bottle_neck_grasp
+
+        bottle_c = get_category("bottle").canonical()
+        jitter = {}
+        for name, o, T in [("mug handle", obj, mug_handle_grasp(obj)), ("mug rim", obj, mug_rim_grasp(obj)),
+                           ("bottle neck", bottle_c, bottle_neck_grasp(bottle_c)),
+                           ("bottle body", bottle_c, bottle_body_grasp(bottle_c))]:
+            # the same 12 copies (+-8 mm, 8 deg) on the floating object and on the table
+            copies = _jitter(T, np.random.default_rng([seed, len(jitter)]), 12, trans=0.008, rot_deg=8.0)
+            for on_table in (False, True):
+                w = GraspTrialWorld(o, GraspTrialConfig(on_table=on_table))
+                res = [w.run(P, seed=i) for i, P in enumerate(copies)]
+                key = f"{name}, {'on the table' if on_table else 'floating'}"
+                jitter[key] = {"held": int(sum(r.success for r in res)), "trials": len(res),
+                               "reasons": dict(Counter(r.reason for r in res))}
+                rows.append((f"jittered {key}: held", f"{jitter[key]['held']} / {len(res)}", "report"))
+        results["jittered_reference_grasps"] = jitter
 
     # -- rearrangement: the four tasks with hand-designed grasps and goals --------------------------
     if not quick:

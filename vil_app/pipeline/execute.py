@@ -118,6 +118,11 @@ class ExecuteConfig:
     max_joint_step: float = 1.0
     """A grasp whose approach or transport needs a larger joint step (rad) between two waypoints
     (an arm reconfiguration, swinging it through the scene) is passed over."""
+    max_goal_attempts: int = 200
+    """Placement goals (turns x raises of the goal, each an IK solve and maybe a whole transport)
+    tried per trial at most; then the trial stops planning (``planning_budget_spent``). On a
+    trial whose 144 candidates all had goals out of reach or blocked, 696 were tried in 131 s;
+    no trial that succeeded needed more than 100."""
     approach_waypoints: int = 12
     """Poses of the movement primitive's approach to the hover pose (when that path is free)."""
     approach_seconds: float = 3.0
@@ -675,6 +680,8 @@ class Executor:
         xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
         tgt_points = np.vstack([tgt_cloud, tgt_partial])
 
+        goal_attempts = [0]
+
         def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray) -> tuple | None:
             """The transport of grasp ``T`` (turned by ``U`` about a symmetric source's axis): the
             primitive from the lift to above the goal (where the robot looks at the source in its
@@ -685,6 +692,9 @@ class Executor:
             raises = cfg.pour_raises_m if skill.kind == "pour" else (0.0,)
             for yaw, M in turns:
                 for dz in raises:
+                    if goal_attempts[0] >= cfg.max_goal_attempts:
+                        return None
+                    goal_attempts[0] += 1
                     T_goal = make_T(t=[0.0, 0.0, dz]) @ M @ invert_T(U) @ T
                     try:
                         q_goal = sim.plan_hand_poses(self.side, [T_goal], ik_cfg=reach_ik, q_start=q_lifted)
@@ -753,7 +763,12 @@ class Executor:
                 yield lifted.pop(0)
             yield from list(dropped)
 
+        n_planned = 0
         for k in candidate_order():
+            if goal_attempts[0] >= cfg.max_goal_attempts:
+                counts["planning_budget_spent"] += 1
+                break
+            n_planned += 1
             T = T_cands[k]
             T_hover = hover_pose(T, cfg.approach)
             primitive = [P @ off for P in vmp.adapt(start=T_now @ inv_off,
@@ -816,6 +831,8 @@ class Executor:
             break
         report.metrics["candidates_rejected"] = dict(counts)
         report.metrics["grasp_checks"] = n_checked
+        report.metrics["planned_grasps"] = n_planned
+        report.metrics["goal_attempts"] = goal_attempts[0]
         if self.rec is not None and checked:
             # the grasps tried on the reconstruction: green held, orange lifted then lost, red dropped
             ks = sorted(checked)
