@@ -689,6 +689,8 @@ class Executor:
             alone is checked first: of 86 blocked transports in one pour_mug trial, 81 were
             blocked at the goal, and a whole transport costs 15 IK solutions."""
             T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T
+            # the carried source crosses the target's rim above it, and enters from above
+            clear = TransportClearance(T, src_cloud, tgt_points, cfg.transport_clearance, cfg.transport_margin)
             raises = cfg.pour_raises_m if skill.kind == "pour" else (0.0,)
             for yaw, M in turns:
                 for dz in raises:
@@ -704,8 +706,6 @@ class Executor:
                     if arm_transport.first_collision(q_goal) >= 0:
                         counts["arm_collision_at_goal"] += 1
                         continue
-                    # the carried source crosses the target's rim above it, and enters from above
-                    clear = TransportClearance(T, src_cloud, tgt_points, cfg.transport_clearance, cfg.transport_margin)
                     T_above = clear.raised(make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal)
                     vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
                     spacing = cfg.approach.waypoint_spacing
