@@ -135,3 +135,7 @@ def test_unknown_start_pose_is_refused_before_anything_is_written(tmp_path: Path
     with pytest.raises(VilError, match="threads must be at least 1"):
         run_execute(tmp_path / "no_skill", ExecuteConfig(threads=0), tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
+    with pytest.raises(VilError, match="both 0"):
+        run_execute(tmp_path / "no_skill", ExecuteConfig(grasp_samples=0, skill_grasps=0), tmp_path / "run",
+                    progress=False)
+    assert not (tmp_path / "run").exists()

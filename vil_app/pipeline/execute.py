@@ -970,7 +970,7 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
                 progress: bool = True) -> ExecuteReport:
     """Run ``cfg.trials`` trials of the skill in ``skill_dir``; writes ``report.json``,
     ``config.yaml`` and ``execute.rrd`` into ``out_dir``."""
-    from vil_app.pipeline.skill import Skill
+    from vil_app.pipeline.skill import Skill, check_candidate_counts
     from vil_app.robots import get_robot
     from vil_app.viz.blueprint import send_blueprint
     from vil_app.threads import check_threads
@@ -979,6 +979,7 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
     robot = get_robot(cfg.robot)  # an unknown robot is refused first, listing the known ones
     robot.keyframe(cfg.keyframe)  # so is an unknown start pose (VilError listing the known ones)
     check_threads(cfg.threads)
+    check_candidate_counts(cfg.grasp_samples, cfg.skill_grasps)
     skill = Skill.load(skill_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

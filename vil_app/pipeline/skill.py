@@ -75,6 +75,15 @@ class PlacementReference:
             "source_descriptors", "target_cloud", "source_cloud")}, n_demos=int(d["n_demos"]))
 
 
+def check_candidate_counts(n_samples: int, n_exemplars: int) -> None:
+    """GMM draws and fitted grasps per trial that make candidates (VilError otherwise); checked
+    by ``run_execute`` before it writes anything."""
+    if n_samples < 0 or n_exemplars < 0:
+        raise VilError(f"grasp counts must be >= 0, got {n_samples} samples and {n_exemplars} exemplars")
+    if n_samples + n_exemplars == 0:
+        raise VilError("no grasp candidates: grasp_samples and skill_grasps are both 0")
+
+
 @dataclass(frozen=True, eq=False)
 class Skill:
     """Everything execution needs to do the demonstrated task on new objects."""
@@ -111,14 +120,10 @@ class Skill:
 
         The fitted grasps held in learn's trials; draws between the GMM's modes often do not
         (on the canonical mug, 24 place_mug grasps held 0.88 of the time again, 40 draws 0.57)."""
-        if n_samples < 0 or n_exemplars < 0:
-            raise VilError(f"grasp counts must be >= 0, got {n_samples} samples and {n_exemplars} exemplars")
+        check_candidate_counts(n_samples, n_exemplars)
         k = min(n_exemplars, len(self.grasps))
         idx = np.unique(np.linspace(0, len(self.grasps) - 1, k).round().astype(int)) if k else np.zeros(0, int)
-        out = np.concatenate([self.grasps[idx], self.sample_grasps(n_samples, rng)]) if n_samples else self.grasps[idx]
-        if len(out) == 0:
-            raise VilError("no grasp candidates: grasp_samples and skill_grasps are both 0")
-        return out
+        return np.concatenate([self.grasps[idx], self.sample_grasps(n_samples, rng)]) if n_samples else self.grasps[idx]
 
     # ------------------------------------------------------------------ io
     def save(self, path: str | Path) -> Path:
