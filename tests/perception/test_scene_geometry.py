@@ -8,7 +8,7 @@ import trimesh
 
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import make_T, rotvec_to_matrix
-from vil_app.perception.scene import TableConfig, estimate_table, pointmap, pointmap_world, project
+from vil_app.perception.scene import TableConfig, estimate_table, pointmap, pointmap_world, project, ransac_plane
 from vil_app.rendering.camera import Intrinsics, look_at
 from vil_app.rendering.noise import DepthNoise
 from vil_app.rendering.raycast import Renderer, SceneObject
@@ -67,3 +67,21 @@ def test_tilted_camera_table_and_no_table() -> None:
         estimate_table(pw, TableConfig(max_tilt_deg=2.0))
     with pytest.raises(VilError, match="too few"):
         estimate_table(np.full((50, 3), np.nan))
+
+
+def test_ransac_plane_is_reproducible_and_finds_the_plane() -> None:
+    """The table plane comes from our seeded RANSAC: the same plane on every call with the same
+    seed (Open3D's segment_plane returned another one now and then), and the true plane under
+    40% outliers."""
+    rng = np.random.default_rng(3)
+    plane = np.c_[rng.uniform(-0.5, 0.5, (3000, 2)), 0.75 + rng.normal(0.0, 0.002, 3000)]
+    clutter = rng.uniform([-0.5, -0.5, 0.75], [0.5, 0.5, 1.2], (2000, 3))
+    pts = np.vstack([plane, clutter])
+    runs = [ransac_plane(pts, 0.008, 300, np.random.default_rng(0)) for _ in range(5)]
+    for n, d, inl in runs[1:]:
+        assert np.array_equal(n, runs[0][0]) and d == runs[0][1] and np.array_equal(inl, runs[0][2])
+    n, d, inl = runs[0]
+    assert abs(abs(n[2]) - 1.0) < 1e-3 and abs(abs(d) - 0.75) < 0.005
+    assert 0.95 < np.isin(np.arange(3000), inl).mean() and len(inl) < 3000 + 0.05 * 2000
+    tables = [estimate_table(pts) for _ in range(3)]
+    assert all(t.offset == tables[0].offset and np.array_equal(t.normal, tables[0].normal) for t in tables)

@@ -117,6 +117,33 @@ def _inside_convex(xy: np.ndarray, hull: np.ndarray, margin: float) -> np.ndarra
     return (d <= margin).all(axis=1)
 
 
+def ransac_plane(points: np.ndarray, threshold: float, iterations: int, rng: np.random.Generator,
+                 chunk: int = 64) -> tuple[np.ndarray, float, np.ndarray]:
+    """The plane ``n . x + d = 0`` (unit ``n``) through 3 of ``points`` with the most points
+    within ``threshold``, of ``iterations`` random triples; returns ``n``, ``d`` and the inlier
+    indices.
+
+    Written here rather than Open3D's ``segment_plane``, which is not reproducible: with a fixed
+    seed and one OpenMP thread, 16 of 300 calls on one head-camera cloud returned another plane,
+    and that 4 um shift of the table changed a whole execute trial's outcome between processes.
+    Here the triples come from ``rng`` and the best one is the first with the most inliers."""
+    p = np.asarray(points, np.float64)
+    idx = rng.integers(0, len(p), size=(iterations, 3))
+    a, b, c = p[idx[:, 0]], p[idx[:, 1]], p[idx[:, 2]]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12
+    n = n[ok] / norm[ok, None]
+    d = -np.einsum("ij,ij->i", n, a[ok])
+    if len(n) == 0:
+        raise VilError("every RANSAC sample of the points was degenerate (collinear)")
+    counts = np.concatenate([(np.abs(p @ n[i:i + chunk].T + d[i:i + chunk]) < threshold).sum(axis=0)
+                             for i in range(0, len(n), chunk)])
+    best = int(np.argmax(counts))
+    inliers = np.nonzero(np.abs(p @ n[best] + d[best]) < threshold)[0]
+    return n[best], float(d[best]), inliers
+
+
 def estimate_table(points_world: np.ndarray, cfg: TableConfig = TableConfig(), where: str = "") -> TablePlane:
     """Find the table as the largest near-horizontal plane of a world-frame cloud (RANSAC)."""
     import open3d as o3d
@@ -127,23 +154,19 @@ def estimate_table(points_world: np.ndarray, cfg: TableConfig = TableConfig(), w
     if len(p) < 100:
         raise VilError(f"too few valid depth points ({len(p)}) to find the table{where}")
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-    pcd = pcd.voxel_down_sample(cfg.voxel_m)
-    n_total = len(pcd.points)
-    o3d.utility.random.seed(cfg.seed)
+    rest = np.asarray(pcd.voxel_down_sample(cfg.voxel_m).points)
+    rest = rest[np.lexsort(rest.T[::-1])]  # an order that does not depend on the voxel hash map's
+    n_total = len(rest)
+    rng = np.random.default_rng(cfg.seed)
     cos_tilt = np.cos(np.radians(cfg.max_tilt_deg))
-    rest = pcd
     for _ in range(4):
-        if len(rest.points) < 0.5 * cfg.min_inlier_fraction * n_total or len(rest.points) < 10:
+        if len(rest) < 0.5 * cfg.min_inlier_fraction * n_total or len(rest) < 10:
             break
-        model, inl = rest.segment_plane(cfg.ransac_threshold_m, 3, cfg.ransac_iterations)
-        n = np.asarray(model[:3], np.float64)
-        d = float(model[3])
-        s = np.linalg.norm(n)
-        n, d = n / s, d / s
+        n, d, inl = ransac_plane(rest, cfg.ransac_threshold_m, cfg.ransac_iterations, rng)
         if n[2] < 0:
             n, d = -n, -d
         if n[2] >= cos_tilt and len(inl) >= cfg.min_inlier_fraction * n_total:
-            pts = np.asarray(rest.points)[inl]
+            pts = rest[inl]
             # refine on all points within the threshold by least squares
             full_d = p @ n + d
             near = p[np.abs(full_d) < cfg.ransac_threshold_m]
@@ -160,7 +183,7 @@ def estimate_table(points_world: np.ndarray, cfg: TableConfig = TableConfig(), w
             local = (pts - origin) @ np.stack([x, y], axis=1)
             hull = local[ConvexHull(local).vertices]
             return TablePlane(normal=n2, offset=d2, T_world_table=T, hull_xy=hull, inlier_rms_m=rms, cfg=cfg)
-        rest = rest.select_by_index(inl, invert=True)
+        rest = np.delete(rest, inl, axis=0)
     raise VilError(
         f"no table plane found{where}: no near-horizontal plane (within {cfg.max_tilt_deg} deg of world +z) "
         f"holds {cfg.min_inlier_fraction:.0%} of the depth points; check camera.yaml's T_world_cam"

@@ -681,53 +681,74 @@ class Executor:
         tgt_points = np.vstack([tgt_cloud, tgt_partial])
 
         goal_attempts = [0]
+        raises = cfg.pour_raises_m if skill.kind == "pour" else (0.0,)
+        goal_options = [(yaw, M, dz) for yaw, M in turns for dz in raises]
 
-        def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray) -> tuple | None:
+        def goal_pose(j: int, T: np.ndarray, U: np.ndarray) -> np.ndarray:
+            yaw, M, dz = goal_options[j]
+            return make_T(t=[0.0, 0.0, dz]) @ M @ invert_T(U) @ T
+
+        def first_reachable_goal(T: np.ndarray, U: np.ndarray) -> int | None:
+            """The first goal option of grasp ``T`` (turned by ``U``) with an IK solution at all,
+            tried before the grasp is checked and its approach planned: in a place_bottle trial
+            that took 131 s, 95 candidates went through both and then had no goal in reach."""
+            for j in range(len(goal_options)):
+                if goal_attempts[0] >= cfg.max_goal_attempts:
+                    return None
+                goal_attempts[0] += 1
+                try:
+                    sim.plan_hand_poses(self.side, [goal_pose(j, T, U)], ik_cfg=reach_ik)
+                    return j
+                except VilError:
+                    counts["goal_ik_failed"] += 1
+            return None
+
+        def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray, first: int) -> tuple | None:
             """The transport of grasp ``T`` (turned by ``U`` about a symmetric source's axis): the
             primitive from the lift to above the goal (where the robot looks at the source in its
-            hand), for the first reachable turn (and, pouring, height) of the goal. The goal pose
-            alone is checked first: of 86 blocked transports in one pour_mug trial, 81 were
-            blocked at the goal, and a whole transport costs 15 IK solutions."""
+            hand), for the first reachable turn (and, pouring, height) of the goal from option
+            ``first`` on (the ones before it have no IK solution). The goal pose alone is checked
+            first: of 86 blocked transports in one pour_mug trial, 81 were blocked at the goal,
+            and a whole transport costs 15 IK solutions."""
             T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T
             # the carried source crosses the target's rim above it, and enters from above
             clear = TransportClearance(T, src_cloud, tgt_points, cfg.transport_clearance, cfg.transport_margin)
-            raises = cfg.pour_raises_m if skill.kind == "pour" else (0.0,)
-            for yaw, M in turns:
-                for dz in raises:
-                    if goal_attempts[0] >= cfg.max_goal_attempts:
-                        return None
-                    goal_attempts[0] += 1
-                    T_goal = make_T(t=[0.0, 0.0, dz]) @ M @ invert_T(U) @ T
-                    try:
-                        q_goal = sim.plan_hand_poses(self.side, [T_goal], ik_cfg=reach_ik, q_start=q_lifted)
-                    except VilError:
-                        counts["goal_ik_failed"] += 1
-                        continue
-                    if arm_transport.first_collision(q_goal) >= 0:
-                        counts["arm_collision_at_goal"] += 1
-                        continue
-                    T_above = clear.raised(make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal)
-                    vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
-                    spacing = cfg.approach.waypoint_spacing
-                    poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], spacing)
-                    poses = densify(T_lift, [clear.raised(P) for P in poses], spacing)
-                    try:
-                        # a jump between IK branches spins a joint through up to 2 pi on the way
-                        # (traced: Elb2 turned 5.7 rad in one step, the bottle was flung 1 m)
-                        q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted, max_joint_step=cfg.max_joint_step)
-                        q_goal = sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1], max_joint_step=cfg.max_joint_step)
-                    except ReconfigurationError:
-                        counts["transport_reconfiguration"] += 1
-                        continue
-                    except VilError:
-                        counts["goal_ik_failed"] += 1
-                        continue
-                    if arm_transport.first_collision(np.vstack([q, q_goal])) >= 0:
-                        counts["arm_collision_transport"] += 1
-                        continue
-                    report.metrics["goal_raised_m"] = dz
-                    report.metrics["above_goal_m"] = float(T_above[2, 3] - T_goal[2, 3])
-                    return yaw, T_goal, poses, q
+            for j in range(first, len(goal_options)):
+                if goal_attempts[0] >= cfg.max_goal_attempts:
+                    return None
+                goal_attempts[0] += 1
+                yaw, _, dz = goal_options[j]
+                T_goal = goal_pose(j, T, U)
+                try:
+                    q_goal = sim.plan_hand_poses(self.side, [T_goal], ik_cfg=reach_ik, q_start=q_lifted)
+                except VilError:
+                    counts["goal_ik_failed"] += 1
+                    continue
+                if arm_transport.first_collision(q_goal) >= 0:
+                    counts["arm_collision_at_goal"] += 1
+                    continue
+                T_above = clear.raised(make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal)
+                vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
+                spacing = cfg.approach.waypoint_spacing
+                poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], spacing)
+                poses = densify(T_lift, [clear.raised(P) for P in poses], spacing)
+                try:
+                    # a jump between IK branches spins a joint through up to 2 pi on the way
+                    # (traced: Elb2 turned 5.7 rad in one step, the bottle was flung 1 m)
+                    q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted, max_joint_step=cfg.max_joint_step)
+                    q_goal = sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1], max_joint_step=cfg.max_joint_step)
+                except ReconfigurationError:
+                    counts["transport_reconfiguration"] += 1
+                    continue
+                except VilError:
+                    counts["goal_ik_failed"] += 1
+                    continue
+                if arm_transport.first_collision(np.vstack([q, q_goal])) >= 0:
+                    counts["arm_collision_transport"] += 1
+                    continue
+                report.metrics["goal_raised_m"] = dz
+                report.metrics["above_goal_m"] = float(T_above[2, 3] - T_goal[2, 3])
+                return yaw, T_goal, poses, q
             return None
 
         T_grasp, path = None, None
@@ -764,6 +785,7 @@ class Executor:
             yield from list(dropped)
 
         n_planned = 0
+        first_goal: dict[int, int | None] = {}
         for k in candidate_order():
             if goal_attempts[0] >= cfg.max_goal_attempts:
                 counts["planning_budget_spent"] += 1
@@ -777,6 +799,11 @@ class Executor:
                 sim.plan_hand_poses(self.side, [T], ik_cfg=reach_ik)
             except VilError:
                 counts["grasp_unreachable"] += 1
+                continue
+            if k not in first_goal:
+                first_goal[k] = first_reachable_goal(T, turned_by[k])
+            if first_goal[k] is None:
+                counts["goal_unreachable"] += 1
                 continue
             if checker is not None and k not in checked and n_checked < cfg.grasp_check.max_checks:
                 n_checked += 1
@@ -815,7 +842,7 @@ class Executor:
             # the joint trajectories planned here are the ones executed (IK again at execution
             # could pick another branch)
             q_approach, q_close, q_lift = np.split(q_plan, np.cumsum([len(leg) for leg in legs])[:-1])
-            tp = plan_transport(T, turned_by[k], q_lift[-1])
+            tp = plan_transport(T, turned_by[k], q_lift[-1], first_goal[k])
             if tp is None:
                 counts["goal_unreachable"] += 1
                 continue
