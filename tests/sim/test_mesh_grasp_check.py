@@ -68,3 +68,31 @@ def test_a_closed_hand_touching_the_object_beside_fails_the_check() -> None:
     assert not blocked.success and blocked.reason == "obstacle_contact"
     clear = MeshGraspChecker(mesh, LIGHT, "right", table, obstacles_world=(far,)).check(T_world_base @ SIDE, 0)
     assert clear.success, clear.reason
+
+
+def test_a_held_grasp_is_confirmed_by_more_shakes_and_a_miss_is_tried_once() -> None:
+    """``confirmations`` trials (each shaken in other directions) for a grasp that holds, one for
+    a grasp that misses (only the shake is random, so a miss would miss again)."""
+    from dataclasses import replace
+
+    from vil_app.sim.grasp_trial import GraspTrialWorld
+
+    table = 0.75
+    checker = MeshGraspChecker(_capsule_in_world(0.55, -0.2, table), replace(LIGHT, confirmations=3), "right", table)
+    T_world_base = make_T(t=[0.55, -0.2, table + 0.008])
+    seeds: list[int] = []
+    run = GraspTrialWorld.run
+
+    def counted(self, T, seed=0, record=False):  # the real trial, its seeds noted
+        seeds.append(seed)
+        return run(self, T, seed, record)
+
+    GraspTrialWorld.run = counted
+    try:
+        held = checker.check(T_world_base @ SIDE, 0)
+        n_held = len(seeds)
+        miss = checker.check(T_world_base @ SIDE @ make_T(t=[0.12, 0.0, 0.0]), 1)
+    finally:
+        GraspTrialWorld.run = run
+    assert held.success and n_held == 3 and len(set(seeds[:3])) == 3
+    assert not miss.success and len(seeds) == 4

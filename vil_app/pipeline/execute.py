@@ -158,6 +158,12 @@ class ExecuteConfig:
     reconstruction is symmetric under the turn (a bottle: any yaw; a mug: none). The registered
     frame's yaw of a symmetric source is arbitrary, and so is the side the demonstrated grasp
     lands on: without the turns, all grasps of one trial can sit out of the arm's reach."""
+    goal_source_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
+    """Turns of a round source about its own axis at the goal tried, in order, after the
+    unturned goal, where that axis is within ``goal_source_max_tilt_deg`` of vertical there:
+    the source lands the same, and the hand turns about a vertical line, in the same relation
+    to gravity. (In one place_bottle trial 125 of 146 candidates had no goal in reach.)"""
+    goal_source_max_tilt_deg: float = 30.0
     grasp_yaw_tries: int = 3
     """Per grasp, at most this many of its turns are kept: those whose approach points most
     along the line from the shoulder to the grasp (a reach heuristic; IK decides)."""
@@ -674,6 +680,11 @@ class Executor:
 
         yaws = [0.0] + symmetric_yaws(tgt_cloud, T_world_tgt, cfg.goal_yaws_deg, seed=index)
         turns = [(yaw, turn_about_axis(T_world_tgt, yaw) @ plan.T_move) for yaw in yaws]
+        src_yaws = [0.0]
+        if round_source:
+            axis_at_goal = plan.T_move[:3, :3] @ tg.T_world_canon[:3, 2]
+            if abs(axis_at_goal[2]) >= np.cos(np.radians(cfg.goal_source_max_tilt_deg)):
+                src_yaws += list(cfg.goal_source_yaws_deg)
         lap("placement")
 
         n = cfg.straight_line_steps
@@ -682,42 +693,50 @@ class Executor:
 
         goal_attempts = [0]
         raises = cfg.pour_raises_m if skill.kind == "pour" else (0.0,)
-        goal_options = [(yaw, M, dz) for yaw, M in turns for dz in raises]
+        # (target turn, source turn, the world motion of the source to the goal, raise)
+        goal_options = [(yaw, a, turn_about_axis(M @ tg.T_world_canon, a) @ M, dz)
+                        for yaw, M in turns for a in src_yaws for dz in raises]
 
         def goal_pose(j: int, T: np.ndarray, U: np.ndarray) -> np.ndarray:
-            yaw, M, dz = goal_options[j]
+            _, _, M, dz = goal_options[j]
             return make_T(t=[0.0, 0.0, dz]) @ M @ invert_T(U) @ T
 
-        def first_reachable_goal(T: np.ndarray, U: np.ndarray) -> int | None:
-            """The first goal option of grasp ``T`` (turned by ``U``) with an IK solution at all,
-            tried before the grasp is checked and its approach planned: in a place_bottle trial
-            that took 131 s, 95 candidates went through both and then had no goal in reach."""
-            for j in range(len(goal_options)):
+        shoulder = sim.link_pose(f"{self.side}_shoulder_1")[:3, 3]
+
+        def first_reachable_goal(T: np.ndarray, U: np.ndarray) -> list[int] | None:
+            """The goal options of grasp ``T`` (turned by ``U``), nearest the shoulder first, from
+            the first with an IK solution at all on; tried before the grasp is checked and its
+            approach planned: in a place_bottle trial that took 131 s, 95 candidates went through
+            both and then had no goal in reach. (In two pour_bottle trials the goals out of reach
+            were 0.75-0.87 m from the shoulder, the reachable ones 0.59-0.81 m.)"""
+            dist = [np.linalg.norm(goal_pose(j, T, U)[:3, 3] - shoulder) for j in range(len(goal_options))]
+            order = [int(j) for j in np.argsort(dist, kind="stable")]
+            for i, j in enumerate(order):
                 if goal_attempts[0] >= cfg.max_goal_attempts:
                     return None
                 goal_attempts[0] += 1
                 try:
                     sim.plan_hand_poses(self.side, [goal_pose(j, T, U)], ik_cfg=reach_ik)
-                    return j
+                    return order[i:]
                 except VilError:
                     counts["goal_ik_failed"] += 1
             return None
 
-        def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray, first: int) -> tuple | None:
+        def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray, options: list[int]) -> tuple | None:
             """The transport of grasp ``T`` (turned by ``U`` about a symmetric source's axis): the
             primitive from the lift to above the goal (where the robot looks at the source in its
-            hand), for the first reachable turn (and, pouring, height) of the goal from option
-            ``first`` on (the ones before it have no IK solution). The goal pose alone is checked
-            first: of 86 blocked transports in one pour_mug trial, 81 were blocked at the goal,
-            and a whole transport costs 15 IK solutions."""
+            hand), for the first reachable of the goal ``options`` (turns of the goal and, pouring,
+            heights). The goal pose alone is checked first: of 86 blocked transports in one
+            pour_mug trial, 81 were blocked at the goal, and a whole transport costs 15 IK
+            solutions."""
             T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T
             # the carried source crosses the target's rim above it, and enters from above
             clear = TransportClearance(T, src_cloud, tgt_points, cfg.transport_clearance, cfg.transport_margin)
-            for j in range(first, len(goal_options)):
+            for j in options:
                 if goal_attempts[0] >= cfg.max_goal_attempts:
                     return None
                 goal_attempts[0] += 1
-                yaw, _, dz = goal_options[j]
+                yaw, src_yaw, _, dz = goal_options[j]
                 T_goal = goal_pose(j, T, U)
                 try:
                     q_goal = sim.plan_hand_poses(self.side, [T_goal], ik_cfg=reach_ik, q_start=q_lifted)
@@ -747,6 +766,7 @@ class Executor:
                     counts["arm_collision_transport"] += 1
                     continue
                 report.metrics["goal_raised_m"] = dz
+                report.metrics["goal_source_yaw_deg"] = src_yaw
                 report.metrics["above_goal_m"] = float(T_above[2, 3] - T_goal[2, 3])
                 return yaw, T_goal, poses, q
             return None
@@ -785,7 +805,8 @@ class Executor:
             yield from list(dropped)
 
         n_planned = 0
-        first_goal: dict[int, int | None] = {}
+        goal_order: dict[int, list[int] | None] = {}
+        check_shift: dict[int, tuple[float, float]] = {}
         for k in candidate_order():
             if goal_attempts[0] >= cfg.max_goal_attempts:
                 counts["planning_budget_spent"] += 1
@@ -800,15 +821,16 @@ class Executor:
             except VilError:
                 counts["grasp_unreachable"] += 1
                 continue
-            if k not in first_goal:
-                first_goal[k] = first_reachable_goal(T, turned_by[k])
-            if first_goal[k] is None:
+            if k not in goal_order:
+                goal_order[k] = first_reachable_goal(T, turned_by[k])
+            if goal_order[k] is None:
                 counts["goal_unreachable"] += 1
                 continue
             if checker is not None and k not in checked and n_checked < cfg.grasp_check.max_checks:
                 n_checked += 1
                 checked.add(int(k))
                 trial = checker.check(T, int(k))
+                check_shift[int(k)] = (trial.closing_translation, trial.closing_rotation_deg)
                 if not trial.success:
                     counts[f"sim_check:{trial.reason}"] += 1
                     if trial.reason in ("dropped_during_shake", "dropped_during_hold"):
@@ -842,7 +864,7 @@ class Executor:
             # the joint trajectories planned here are the ones executed (IK again at execution
             # could pick another branch)
             q_approach, q_close, q_lift = np.split(q_plan, np.cumsum([len(leg) for leg in legs])[:-1])
-            tp = plan_transport(T, turned_by[k], q_lift[-1], first_goal[k])
+            tp = plan_transport(T, turned_by[k], q_lift[-1], goal_order[k])
             if tp is None:
                 counts["goal_unreachable"] += 1
                 continue
@@ -855,6 +877,8 @@ class Executor:
             if checker is not None:
                 report.metrics["grasp_check"] = ("held" if k in held else "dropped" if k in dropped else
                                                   "lifted" if k in checked else "not_checked")
+                if int(k) in check_shift:  # how far the hand pushed the reconstruction while closing
+                    report.metrics["check_closing_shift_m"], report.metrics["check_closing_turn_deg"] = check_shift[int(k)]
             break
         report.metrics["candidates_rejected"] = dict(counts)
         report.metrics["grasp_checks"] = n_checked

@@ -388,11 +388,16 @@ class GraspCheckConfig:
     on a table as the source does, before the robot commits to one (see ``MeshGraspChecker``)."""
 
     enabled: bool = True
-    max_checks: int = 14
-    """Trials per execution trial at most (about 0.3 s each on one core); candidates beyond are
-    not checked."""
+    max_checks: int = 30
+    """Candidates checked per execution trial at most (about 0.3 s a trial on one core; a miss
+    ends sooner); candidates beyond are not checked. With 14, three of the five failures of
+    8 place_mug trials were grasps chosen unchecked after every check had failed."""
     base_cut: float = 0.008
     """m above the mesh's lowest point where its base is cut flat, if that is above the table."""
+    confirmations: int = 2
+    """A grasp holds only if it holds in this many trials, each shaken in other directions (the
+    only random part of a trial): a place_mug grasp that held in its one check held in 1 of 4
+    such trials on the reconstruction and 1 of 3 on the true mug, and the robot lost it."""
     trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
 
 
@@ -428,9 +433,18 @@ class MeshGraspChecker:
         T_ref_world = invert_T(self.T_world_ref)
         self.obstacles = tuple(m.copy().apply_transform(T_ref_world) for m in obstacles_world)
         self.seed = seed
+        self.confirmations = max(1, cfg.confirmations)
         self._world: GraspTrialWorld | None = None
 
     def check(self, T_world_palm: np.ndarray, index: int) -> GraspTrialResult:
+        """The trial of palm pose ``T_world_palm`` (candidate ``index`` seeds it): the first that
+        fails of ``confirmations`` trials, else the last."""
         if self._world is None:
             self._world = GraspTrialWorld(self.obj, self.trial_cfg, obstacles=self.obstacles)
-        return self._world.run(invert_T(self.T_world_ref) @ T_world_palm, trial_seed(self.seed, index))
+        T = invert_T(self.T_world_ref) @ T_world_palm
+        res = self._world.run(T, trial_seed(self.seed, index))
+        for j in range(1, self.confirmations):
+            if not res.success:
+                break
+            res = self._world.run(T, int(np.random.SeedSequence([self.seed, index, j]).generate_state(1)[0]))
+        return res

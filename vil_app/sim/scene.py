@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from vil_app.errors import VilError
 from vil_app.geometry.se3 import make_T, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from vil_app.paths import cache_dir
 
@@ -98,6 +99,41 @@ def is_nearly_convex(mesh: trimesh.Trimesh, tol: float) -> bool:
     return hull <= vol * (1.0 + tol)
 
 
+WELD_GRID_M = 2e-4
+
+
+def convex_pieces_file(mesh_path: str, cfg: PhysicsConfig) -> str:
+    """The CoACD pieces of the mesh file (SAPIEN's ``do_coacd``, cached beside it as
+    ``.coacd.ply``), each welded on a 0.2 mm grid and re-hulled, cached as ``.pieces.ply``.
+
+    Why the weld: PhysX segfaulted cooking two of the 16 pieces CoACD made of one test mug
+    (``mug_test_0008``), killing the whole process; both cooked once their vertices were snapped
+    to the grid (hull volume within 1.2 %). Nothing we measured (edge length, vertex count)
+    tells such a piece beforehand, so every piece is welded."""
+    from sapien.wrapper.coacd import do_coacd
+
+    out = Path(mesh_path + ".pieces.ply")
+    coacd_file = do_coacd(mesh_path, threshold=cfg.coacd_threshold, max_convex_hull=cfg.coacd_max_hulls,
+                          resolution=cfg.coacd_resolution, preprocess_resolution=cfg.coacd_preprocess_resolution,
+                          mcts_iterations=cfg.coacd_mcts_iterations, mcts_max_depth=cfg.coacd_mcts_max_depth,
+                          mcts_nodes=cfg.coacd_mcts_nodes, seed=0)
+    if out.exists() and out.stat().st_mtime >= Path(coacd_file).stat().st_mtime:
+        return str(out)
+    raw = trimesh.load(coacd_file, process=False, force="mesh")
+    hulls = []
+    for piece in raw.split(only_watertight=False):
+        v = np.unique(np.round(np.asarray(piece.vertices) / WELD_GRID_M) * WELD_GRID_M, axis=0)
+        if len(v) < 4 or np.linalg.matrix_rank(v - v.mean(axis=0), tol=WELD_GRID_M) < 3:
+            continue  # a piece flat on the grid: nothing to collide with
+        hulls.append(trimesh.convex.convex_hull(v))
+    if not hulls:
+        raise VilError(f"the convex decomposition of {mesh_path} has no piece with a volume")
+    tmp = out.with_suffix(f".{os.getpid()}.tmp.ply")
+    trimesh.util.concatenate(hulls).export(tmp)
+    tmp.replace(out)
+    return str(out)
+
+
 def add_mesh_actor(
     scene: sapien.Scene,
     mesh: trimesh.Trimesh,
@@ -112,41 +148,28 @@ def add_mesh_actor(
     material = sapien.physx.PhysxMaterial(cfg.object_static_friction, cfg.object_dynamic_friction, 0.0)
     path = str(cached_mesh_file(mesh))
     b = scene.create_actor_builder()
-    if is_nearly_convex(mesh, cfg.convex_tolerance):
-        b.add_convex_collision_from_file(path, material=material, density=cfg.object_density)
-    else:
-        b.add_multiple_convex_collisions_from_file(
-            path,
-            material=material,
-            density=cfg.object_density,
-            decomposition="coacd",
-            decomposition_params={
-                "threshold": cfg.coacd_threshold,
-                "max_convex_hull": cfg.coacd_max_hulls,
-                "resolution": cfg.coacd_resolution,
-                "preprocess_resolution": cfg.coacd_preprocess_resolution,
-                "mcts_iterations": cfg.coacd_mcts_iterations,
-                "mcts_max_depth": cfg.coacd_mcts_max_depth,
-                "mcts_nodes": cfg.coacd_mcts_nodes,
-                "seed": 0,
-            },
-        )
-    mass = max(abs(float(mesh.volume)) * cfg.object_density, 1e-3)
-    com = np.asarray(mesh.center_mass, dtype=np.float64)
-    inertia = np.asarray(mesh.moment_inertia, dtype=np.float64) * cfg.object_density
-    evals, evecs = np.linalg.eigh(inertia)
-    if np.linalg.det(evecs) < 0:
-        evecs[:, 0] *= -1
-    b.set_mass_and_inertia(mass, sapien.Pose(com.astype(np.float32), matrix_to_quat_wxyz(evecs).astype(np.float32)), np.maximum(evals, 1e-7).astype(np.float32))
-    b.set_initial_pose(pose_from_T(T_world_obj))
-    if kinematic:
-        b.set_physx_body_type("kinematic")
-    # the CoACD decomposition runs (and is cached beside the mesh file) when the body is built;
-    # two processes decomposing one mesh at once both write that cache, and both segfaulted in
-    # libsapien reading it (two executes started together): one process at a time per mesh
+    # the decomposition (cached beside the mesh file) is made under the lock too: two processes
+    # decomposing one mesh at once both write that cache, and both segfaulted in libsapien
+    # reading it (two executes started together): one process at a time per mesh
     with open(path + ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
+            if is_nearly_convex(mesh, cfg.convex_tolerance):
+                b.add_convex_collision_from_file(path, material=material, density=cfg.object_density)
+            else:
+                b.add_multiple_convex_collisions_from_file(convex_pieces_file(path, cfg), material=material,
+                                                           density=cfg.object_density, decomposition="none")
+            mass = max(abs(float(mesh.volume)) * cfg.object_density, 1e-3)
+            com = np.asarray(mesh.center_mass, dtype=np.float64)
+            inertia = np.asarray(mesh.moment_inertia, dtype=np.float64) * cfg.object_density
+            evals, evecs = np.linalg.eigh(inertia)
+            if np.linalg.det(evecs) < 0:
+                evecs[:, 0] *= -1
+            b.set_mass_and_inertia(mass, sapien.Pose(com.astype(np.float32), matrix_to_quat_wxyz(evecs).astype(np.float32)),
+                                   np.maximum(evals, 1e-7).astype(np.float32))
+            b.set_initial_pose(pose_from_T(T_world_obj))
+            if kinematic:
+                b.set_physx_body_type("kinematic")
             entity = b.build(name=name)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
