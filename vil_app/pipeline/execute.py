@@ -704,13 +704,18 @@ class Executor:
         shoulder = sim.link_pose(f"{self.side}_shoulder_1")[:3, 3]
 
         def first_reachable_goal(T: np.ndarray, U: np.ndarray) -> list[int] | None:
-            """The goal options of grasp ``T`` (turned by ``U``), nearest the shoulder first, from
-            the first with an IK solution at all on; tried before the grasp is checked and its
-            approach planned: in a place_bottle trial that took 131 s, 95 candidates went through
-            both and then had no goal in reach. (In two pour_bottle trials the goals out of reach
-            were 0.75-0.87 m from the shoulder, the reachable ones 0.59-0.81 m.)"""
+            """The goal options of grasp ``T`` (turned by ``U``), unraised first and nearest the
+            shoulder first at each height, from the first with an IK solution at all on; tried
+            before the grasp is checked and its approach planned: in a place_bottle trial that
+            took 131 s, 95 candidates went through both and then had no goal in reach. (In two
+            pour_bottle trials the goals out of reach were 0.75-0.87 m from the shoulder, the
+            reachable ones 0.59-0.81 m.)"""
             dist = [np.linalg.norm(goal_pose(j, T, U)[:3, 3] - shoulder) for j in range(len(goal_options))]
-            order = [int(j) for j in np.argsort(dist, kind="stable")]
+            # a raised pour only where no turn at the demonstrated height is in reach: sorted by
+            # distance alone, every goal of 6 pour_mug trials was the highest (nearest the
+            # shoulder), and 3 of them poured outside the rim or not at all
+            height = [raises.index(goal_options[j][3]) for j in range(len(goal_options))]
+            order = [int(j) for j in np.lexsort((dist, height))]
             for i, j in enumerate(order):
                 if goal_attempts[0] >= cfg.max_goal_attempts:
                     return None
