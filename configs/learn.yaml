@@ -23,4 +23,4 @@ sim:
   record_trials: 3
 gmm:
   k_min: 1
-  k_max: 4
+  k_max: 12

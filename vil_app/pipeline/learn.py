@@ -140,7 +140,10 @@ class SimConfig:
 @dataclass(frozen=True)
 class GmmConfig:
     k_min: int = 1
-    k_max: int = 4
+    k_max: int = 12
+    """Most components BIC may choose. With 4, BIC still fell at 4 on pour_mug's 61 grasps, and
+    the GMM's draws held 0.33 of the time on 5 test mugs (0.30 on the canonical mug); with 8 it
+    chose 8 (0.61 / 0.80), with 12 it chose 9 (0.61 / 0.72)."""
     n_init: int = 3
     max_iter: int = 100
     min_points_per_component: int = 3
