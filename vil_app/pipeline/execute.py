@@ -696,6 +696,14 @@ class Executor:
         # (target turn, source turn, the world motion of the source to the goal, raise)
         goal_options = [(yaw, a, turn_about_axis(M @ tg.T_world_canon, a) @ M, dz)
                         for yaw, M in turns for a in src_yaws for dz in raises]
+        raise_rank = [raises.index(option[3]) for option in goal_options]
+
+        def spend_goal_attempt() -> bool:
+            """Counts one goal attempt; False (nothing counted) once the trial's budget is spent."""
+            if goal_attempts[0] >= cfg.max_goal_attempts:
+                return False
+            goal_attempts[0] += 1
+            return True
 
         def goal_pose(j: int, T: np.ndarray, U: np.ndarray) -> np.ndarray:
             _, _, M, dz = goal_options[j]
@@ -710,18 +718,17 @@ class Executor:
             took 131 s, 95 candidates went through both and then had no goal in reach. (In two
             pour_bottle trials the goals out of reach were 0.75-0.87 m from the shoulder, the
             reachable ones 0.59-0.81 m.)"""
-            dist = [np.linalg.norm(goal_pose(j, T, U)[:3, 3] - shoulder) for j in range(len(goal_options))]
+            goals = [goal_pose(j, T, U) for j in range(len(goal_options))]
+            dist = [np.linalg.norm(G[:3, 3] - shoulder) for G in goals]
             # a raised pour only where no turn at the demonstrated height is in reach: sorted by
             # distance alone, every goal of 6 pour_mug trials was the highest (nearest the
             # shoulder), and 3 of them poured outside the rim or not at all
-            height = [raises.index(goal_options[j][3]) for j in range(len(goal_options))]
-            order = [int(j) for j in np.lexsort((dist, height))]
+            order = [int(j) for j in np.lexsort((dist, raise_rank))]
             for i, j in enumerate(order):
-                if goal_attempts[0] >= cfg.max_goal_attempts:
+                if not spend_goal_attempt():
                     return None
-                goal_attempts[0] += 1
                 try:
-                    sim.plan_hand_poses(self.side, [goal_pose(j, T, U)], ik_cfg=reach_ik)
+                    sim.plan_hand_poses(self.side, [goals[j]], ik_cfg=reach_ik)
                     return order[i:]
                 except VilError:
                     counts["goal_ik_failed"] += 1
@@ -738,9 +745,8 @@ class Executor:
             # the carried source crosses the target's rim above it, and enters from above
             clear = TransportClearance(T, src_cloud, tgt_points, cfg.transport_clearance, cfg.transport_margin)
             for j in options:
-                if goal_attempts[0] >= cfg.max_goal_attempts:
+                if not spend_goal_attempt():
                     return None
-                goal_attempts[0] += 1
                 yaw, src_yaw, _, dz = goal_options[j]
                 T_goal = goal_pose(j, T, U)
                 try:
