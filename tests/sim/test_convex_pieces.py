@@ -30,3 +30,31 @@ def test_mug_whose_raw_pieces_crashed_physx_builds_and_rests() -> None:
     sim.add_object(mug, T, "source")
     sim.settle(0.5)
     assert abs(sim.object_pose("source")[2, 3] - T[2, 3]) < 0.01  # it stands on the table
+
+
+def _build_in_worker(mesh: trimesh.Trimesh) -> str:
+    """Runs in a pool worker (daemonic: it may not start CoACD's process)."""
+    from vil_app.sim.scene import add_mesh_actor, make_scene
+
+    scene = make_scene()
+    try:
+        add_mesh_actor(scene, mesh, "ring", np.eye(4))
+    except RuntimeError as e:
+        return f"error: {e}"
+    return "built"
+
+
+def test_pool_workers_build_a_mesh_once_its_pieces_are_prepared(tmp_path, monkeypatch) -> None:
+    import multiprocessing as mp
+
+    from vil_app.sim.scene import prepare_collision
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # a fresh machine: nothing decomposed yet
+    ring = trimesh.creation.annulus(r_min=0.02, r_max=0.03, height=0.04)  # not convex: CoACD pieces
+    assert str(cached_mesh_file(ring)).startswith(str(tmp_path))
+    with mp.get_context("spawn").Pool(1) as pool:
+        before = pool.apply(_build_in_worker, (ring,))
+        prepare_collision(ring)
+        after = pool.apply(_build_in_worker, (ring,))
+    assert before.startswith("error:") and "prepare_collision" in before
+    assert after == "built"

@@ -78,6 +78,7 @@ from vil_app.sim.grasp_trial import (
     trial_seed,
 )
 from vil_app.sim.rearrange import RearrangeTrialConfig, run_rearrange_trial
+from vil_app.sim.scene import prepare_collision
 
 STAGES_DIR = "stages"
 RRD_NAME = "learn.rrd"
@@ -560,6 +561,8 @@ def run_rearrange_trials(kind: str, source: Any, target: Any, grasps: np.ndarray
     if workers <= 1 or len(jobs) <= 1:
         res = [_rearrange_job(j) for j in jobs]
     else:
+        for obj in (source, target):
+            prepare_collision(obj.mesh, cfg.physics)  # pool workers cannot start CoACD's process
         with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
             res = list(pool.imap_unordered(_rearrange_job, jobs))
     res.sort(key=lambda r: r[0])

@@ -9,12 +9,15 @@ subprocess: scripts that build scenes need an ``if __name__ == "__main__":`` gua
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
+import multiprocessing as mp
 import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import trimesh
@@ -113,6 +116,9 @@ def convex_pieces_file(mesh_path: str, cfg: PhysicsConfig) -> str:
     from sapien.wrapper.coacd import do_coacd
 
     out = Path(mesh_path + ".pieces.ply")
+    if mp.current_process().daemon and not Path(mesh_path + ".coacd.ply").exists():
+        raise RuntimeError(f"{mesh_path} has no collision pieces yet and this pool worker cannot start CoACD's "
+                           "process: call vil_app.sim.scene.prepare_collision(mesh) before starting the pool")
     coacd_file = do_coacd(mesh_path, threshold=cfg.coacd_threshold, max_convex_hull=cfg.coacd_max_hulls,
                           resolution=cfg.coacd_resolution, preprocess_resolution=cfg.coacd_preprocess_resolution,
                           mcts_iterations=cfg.coacd_mcts_iterations, mcts_max_depth=cfg.coacd_mcts_max_depth,
@@ -146,34 +152,50 @@ def add_mesh_actor(
     convex, CoACD pieces otherwise. Mass and inertia come from the mesh volume and
     ``cfg.object_density`` (the hulls overestimate the volume of hollow objects)."""
     material = sapien.physx.PhysxMaterial(cfg.object_static_friction, cfg.object_dynamic_friction, 0.0)
-    path = str(cached_mesh_file(mesh))
     b = scene.create_actor_builder()
-    # the decomposition (cached beside the mesh file) is made under the lock too: two processes
-    # decomposing one mesh at once both write that cache, and both segfaulted in libsapien
-    # reading it (two executes started together): one process at a time per mesh
+    with _mesh_lock(mesh) as path:
+        if is_nearly_convex(mesh, cfg.convex_tolerance):
+            b.add_convex_collision_from_file(path, material=material, density=cfg.object_density)
+        else:
+            b.add_multiple_convex_collisions_from_file(convex_pieces_file(path, cfg), material=material,
+                                                       density=cfg.object_density, decomposition="none")
+        mass = max(abs(float(mesh.volume)) * cfg.object_density, 1e-3)
+        com = np.asarray(mesh.center_mass, dtype=np.float64)
+        inertia = np.asarray(mesh.moment_inertia, dtype=np.float64) * cfg.object_density
+        evals, evecs = np.linalg.eigh(inertia)
+        if np.linalg.det(evecs) < 0:
+            evecs[:, 0] *= -1
+        b.set_mass_and_inertia(mass, sapien.Pose(com.astype(np.float32), matrix_to_quat_wxyz(evecs).astype(np.float32)),
+                               np.maximum(evals, 1e-7).astype(np.float32))
+        b.set_initial_pose(pose_from_T(T_world_obj))
+        if kinematic:
+            b.set_physx_body_type("kinematic")
+        entity = b.build(name=name)
+    return entity
+
+
+@contextlib.contextmanager
+def _mesh_lock(mesh: trimesh.Trimesh) -> Iterator[str]:
+    """The mesh's cached file, held under an exclusive file lock. The decomposition (cached beside
+    the mesh file) is made under the lock too: two processes decomposing one mesh at once both
+    write that cache, and both segfaulted in libsapien reading it (two executes started
+    together): one process at a time per mesh."""
+    path = str(cached_mesh_file(mesh))
     with open(path + ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
-            if is_nearly_convex(mesh, cfg.convex_tolerance):
-                b.add_convex_collision_from_file(path, material=material, density=cfg.object_density)
-            else:
-                b.add_multiple_convex_collisions_from_file(convex_pieces_file(path, cfg), material=material,
-                                                           density=cfg.object_density, decomposition="none")
-            mass = max(abs(float(mesh.volume)) * cfg.object_density, 1e-3)
-            com = np.asarray(mesh.center_mass, dtype=np.float64)
-            inertia = np.asarray(mesh.moment_inertia, dtype=np.float64) * cfg.object_density
-            evals, evecs = np.linalg.eigh(inertia)
-            if np.linalg.det(evecs) < 0:
-                evecs[:, 0] *= -1
-            b.set_mass_and_inertia(mass, sapien.Pose(com.astype(np.float32), matrix_to_quat_wxyz(evecs).astype(np.float32)),
-                                   np.maximum(evals, 1e-7).astype(np.float32))
-            b.set_initial_pose(pose_from_T(T_world_obj))
-            if kinematic:
-                b.set_physx_body_type("kinematic")
-            entity = b.build(name=name)
+            yield path
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
-    return entity
+
+
+def prepare_collision(mesh: trimesh.Trimesh, cfg: PhysicsConfig = PhysicsConfig()) -> None:
+    """Make (or find cached) the collision pieces ``add_mesh_actor`` will load for ``mesh``.
+    Call it before handing the mesh to pool workers: CoACD runs in a child process, which a
+    pool's daemonic workers may not start."""
+    with _mesh_lock(mesh) as path:
+        if not is_nearly_convex(mesh, cfg.convex_tolerance):
+            convex_pieces_file(path, cfg)
 
 
 def add_table(
