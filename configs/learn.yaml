@@ -10,10 +10,10 @@ placement:
   n_starts: 8
   iters: 100
 candidates:
-  n_candidates: 200
+  n_candidates: 800  # the demonstrated part needs enough of them (a mug handle: 16 of 800)
   max_approach_z: 0.25  # not from below: the robot meets the object on a table
 discriminate:
-  top_k: 32
+  top_k: 128  # tried in rounds of sim.grasp_batch, most demo-like first
   n_perturb: 12
   n_starts: 10
   iters: 120

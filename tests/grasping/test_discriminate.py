@@ -101,3 +101,17 @@ def test_fused_set(setup) -> None:  # type: ignore[no-untyped-def]
     assert not checker.collides(fused.poses[5:]).any()
     again = discriminate_and_transfer(field, demo_pts, T_demo, pts, cand.poses, hand, checker, cfg, seed=0)
     np.testing.assert_array_equal(again.poses, fused.poses)
+
+
+def test_most_demo_like_keeps_grasps_within_the_ratio_of_the_nearest() -> None:
+    from vil_app.grasping.discriminate import most_demo_like
+
+    rng = np.random.default_rng(3)
+    d = rng.uniform(4.0, 10.0, size=40)
+    for ratio in (1.2, 1.6, 2.5):
+        keep = most_demo_like(d, ratio)
+        assert np.all(np.diff(d[keep]) >= 0)  # most similar first
+        assert set(keep) == set(np.nonzero(d <= ratio * d.min())[0])
+    assert list(most_demo_like(d, None)) == list(np.argsort(d, kind="stable"))
+    assert len(most_demo_like(d, 1.0, min_keep=5)) == 5  # the floor holds when the ratio keeps fewer
+    assert np.argmin(d) in most_demo_like(d, 1.0)

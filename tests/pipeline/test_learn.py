@@ -86,8 +86,10 @@ def test_every_stage_runs_and_skill_round_trips(first: LearnResult) -> None:
     assert np.allclose(sk.placement.T_target_source_goal[3], [0, 0, 0, 1])
     assert len(sk.hand_query_points) >= 16
     assert sk.versions["skill_format"] == 1
-    # the GMM's data: the successful grasps plus their perturbed copies that held too
-    assert len(sk.grasps) == sk.statistics["grasp_trials"]["succeeded"] + sk.statistics["robust_trials"]["held"]
+    # the GMM's data: the most demo-like successful grasps plus their perturbed copies that held too
+    rob = sk.statistics["robust_trials"]
+    assert rob["task-relevant"] == sk.statistics["grasp_trials"]["succeeded"] >= rob["demo-like"] >= 1
+    assert len(sk.grasps) == rob["demo-like"] + rob["held"]
     assert sk.config["discriminate"]["top_k"] == 12
     s = sk.sample_grasps(20, np.random.default_rng(0))
     assert s.shape == (20, 4, 4) and np.allclose(np.linalg.det(s[:, :3, :3]), 1.0)
@@ -228,3 +230,29 @@ def test_table_clearance_of_grasps_on_the_upright_canonical_object() -> None:
     c, r, _ = hand_spheres(hand)
     h = plane_clearance(poses, c, r, np.array([0.0, 0.0, 1.0]), 0.0, pregrasp_distance=0.08)
     assert (h > 0.01).tolist() == [True, True, False]
+
+
+@pytest.mark.slow
+def test_grasp_trials_go_in_rounds_most_demo_like_first(first: LearnResult, world: dict[str, Path]) -> None:
+    import dataclasses
+
+    from vil_app.grasping.hand_model import load_hand
+    from vil_app.objects import get_category
+    from vil_app.pipeline.learn import Fusion, TrialOutcomes, _grasp_trials, trial_order
+
+    stages = first.skill_dir / "stages"
+    fus = Fusion.load(stages / "fusion")
+    every = TrialOutcomes.load(stages / "grasp_trials")  # one round: every fused grasp tried
+    cfg = tiny_config(world["weights"], "sim.grasp_batch=2", "sim.min_grasp_successes=1", "sim.record_trials=0")
+    trial_cfg = dataclasses.replace(cfg.sim.grasp, side="right")
+    hand = load_hand(side="right", thumb_preshape=trial_cfg.preshape_thumb)
+    gt = _grasp_trials(get_category("mug").canonical(), fus, trial_cfg, cfg, cfg.seed, hand)
+    clear = [int(i) for i in trial_order(fus) if every.reason[i] != "table_collision"]
+    simulated = [i for i in clear if gt.reason[i] != "not_tested"]
+    assert simulated == clear[: len(simulated)]  # a prefix of the order: transfers first, then by similarity
+    assert len(simulated) == len(clear) or (len(simulated) % 2 == 0 and gt.success.sum() >= 1)
+    if every.success.any():
+        first_ok = next(k for k, i in enumerate(clear) if every.success[i])
+        assert len(simulated) == min(len(clear), 2 * (first_ok // 2 + 1))  # stopped after the round that held
+    for i in simulated:  # a trial is seeded by its index: the same outcome in a round as in one batch
+        assert (gt.success[i], gt.reason[i]) == (every.success[i], every.reason[i])

@@ -192,3 +192,21 @@ def discriminate_and_transfer(
                 "transferred": 1, "registered": int(T_registered is not None),
                 "perturbed": int(cfg.n_perturb) * (2 if T_registered is not None else 1)},
     )
+
+
+def most_demo_like(distance: np.ndarray, ratio: float | None, min_keep: int = 1) -> np.ndarray:
+    """Indices (most similar first) of the grasps whose descriptor ``distance`` to the demo grasp
+    is at most ``ratio`` times the smallest one, and at least the ``min_keep`` most similar;
+    ``ratio`` None keeps all. The ratio is scale-free, so one value serves every category's field.
+
+    Why: a task-agnostic candidate set has few grasps on the demonstrated part (4 of 200 on a
+    mug's handle), and a fixed ``top_k`` then fills up with other parts; those that also pass the
+    task's trials (rim or body grasps pour too) made 87 % of a pour_mug GMM's draws miss the
+    handle the human held."""
+    d = np.asarray(distance, dtype=np.float64)
+    order = np.argsort(d, kind="stable")
+    if ratio is None or len(d) == 0:
+        return order
+    keep = d[order] <= ratio * max(float(d[order[0]]), 0.0)
+    keep[: max(1, min_keep)] = True
+    return order[keep]

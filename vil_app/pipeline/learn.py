@@ -49,7 +49,7 @@ from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T
 from vil_app.grasping.antipodal import AntipodalConfig, GraspCandidates, sample_antipodal_grasps
 from vil_app.grasping.collision import HandCollisionChecker
-from vil_app.grasping.discriminate import DiscriminateConfig, discriminate_and_transfer
+from vil_app.grasping.discriminate import DiscriminateConfig, discriminate_and_transfer, most_demo_like
 from vil_app.grasping.discriminate import hand_query_points as discriminate_query_points
 from vil_app.grasping.hand_model import DEFAULT_HAND, HandGeometry, load_hand
 from vil_app.grasping.retarget import RetargetConfig, retarget_grasp
@@ -132,6 +132,12 @@ class SimConfig:
     """Which trial decides task relevance: the task's rearrangement trial (the paper), or only the
     grasp trial (for tasks without a rearrangement check; the GMM then learns every successful
     grasp among the fused, demo-similar candidates)."""
+    grasp_batch: int = 32  # fused grasps simulated per round of grasp trials
+    min_grasp_successes: int = 12
+    """Rounds of grasp trials go on until this many fused grasps held (or all were tried). The
+    demonstrated part may not hold in the hand at all (place_bottle's demo holds the cap of a
+    0.75 kg bottle): the 32 most demo-like of 800 candidates were all cap grasps, 1 held, and
+    learn failed; later rounds reach the neck."""
     record_trials: int = 3  # trials re-run with a trace for the recording (successes first)
     table_clearance: float | None = 0.01
     """Least height (m) of the open hand above the upright canonical object's support plane at
@@ -164,6 +170,12 @@ class GmmConfig:
     successes samples between them; the copies give it the spread that really holds."""
     robust_trans_std: float = 0.003
     robust_rot_std_deg: float = 3.0
+    similarity_ratio: float | None = 1.6
+    """Only task-relevant grasps whose pose-descriptor distance to the demo grasp is at most this
+    many times the most demo-like one's enter the GMM (``discriminate.most_demo_like``; None: all).
+    pour_mug, 800 candidates: the 12 grasps that poured were 6 on the handle (distances 4.8-8.5)
+    and 6 on rim or body (8.2-8.8); 1.6 keeps the 4 nearest, all on the handle."""
+    min_similar: int = 2  # the most demo-like task-relevant grasps kept whatever the ratio
 
 
 @dataclass(frozen=True)
@@ -183,13 +195,15 @@ class LearnConfig:
     reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
-    candidates: AntipodalConfig = field(default_factory=lambda: AntipodalConfig(n_candidates=200, max_approach_z=0.25,
+    candidates: AntipodalConfig = field(default_factory=lambda: AntipodalConfig(n_candidates=800, max_approach_z=0.25,
                                                                                support_clearance=0.01))
     """The robot meets the object standing on a table: candidates approaching from below
     (``max_approach_z``) or whose open hand reaches under its base (``support_clearance``) are not
-    sampled."""
-    discriminate: DiscriminateConfig = field(default_factory=DiscriminateConfig)
-    """(i) discrimination + (ii) direct transfer (vil_app.grasping.discriminate), per demo."""
+    sampled. 800: the demonstrated part needs enough candidates (a mug's handle had 4 of 200, 16 of
+    800; the 8 most demo-like of the 800 were all on the handle)."""
+    discriminate: DiscriminateConfig = field(default_factory=lambda: DiscriminateConfig(top_k=128))
+    """(i) discrimination + (ii) direct transfer (vil_app.grasping.discriminate), per demo; the
+    ``top_k`` most demo-like candidates are tried in rounds (``sim.grasp_batch``)."""
     sim: SimConfig = field(default_factory=SimConfig)
     gmm: GmmConfig = field(default_factory=GmmConfig)
     gmm_samples_logged: int = 50
@@ -737,8 +751,9 @@ def _learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig, out_dir: str | Pat
         lv.log_fusion(rec, cands, fus, hand)
         # ---- 6 grasp trials
         say(f"grasp trials ({len(fus.poses)} grasps, {cfg.workers} workers)")
-        k_gt = fingerprint("grasp_trials", k_fus, trial_cfg, cfg.sim.table_clearance, seed)
-        gt = run_stage(Stage("grasp_trials", lambda: _grasp_trials(canon_src, fus.poses, trial_cfg, cfg, seed, hand),
+        k_gt = fingerprint("grasp_trials", k_fus, trial_cfg, cfg.sim.table_clearance, cfg.sim.grasp_batch,
+                           cfg.sim.min_grasp_successes, seed)
+        gt = run_stage(Stage("grasp_trials", lambda: _grasp_trials(canon_src, fus, trial_cfg, cfg, seed, hand),
                              lambda x, d: x.save(d), TrialOutcomes.load,
                              lambda x: {"simulated": int(x.tested.sum()), "succeeded": int(x.success.sum()),
                                         **{f"  {k}": v for k, v in x.counts().items() if k != "success"}}),
@@ -774,14 +789,16 @@ def _learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig, out_dir: str | Pat
             k_rel = k_gt
         # ---- 8 GMM
         say("Riemannian GMM")
-        idx = np.nonzero(relevant)[0]
         g = cfg.gmm
+        rel_idx = np.nonzero(relevant)[0]
+        idx = np.sort(rel_idx[most_demo_like(-fus.similarity[rel_idx], g.similarity_ratio, g.min_similar)])
         say(f"robustness trials ({len(idx)} x {g.robust_copies} perturbed copies)")
         k_rob = fingerprint("robust_trials", k_rel, g.robust_copies, g.robust_trans_std, g.robust_rot_std_deg,
-                            trial_cfg, seed)
+                            trial_cfg, seed, idx.tolist())
         rob = run_stage(Stage("robust_trials", lambda: _robust_trials(canon_src, fus.poses[idx], trial_cfg, cfg, seed),
                               lambda x, d: x.save(d), RobustGrasps.load,
-                              lambda x: {"tried": int(len(x.success)), "held": int(x.success.sum())}),
+                              lambda x: {"task-relevant": int(len(rel_idx)), "demo-like": int(len(idx)),
+                                         "tried": int(len(x.success)), "held": int(x.success.sum())}),
                         stages_dir, k_rob, force, records)
         data = np.concatenate([fus.poses[idx], rob.poses[rob.success]])
         src_idx = np.concatenate([idx, idx[rob.parent[rob.success]]])
@@ -870,12 +887,15 @@ def _fusion_summary(f: Fusion) -> dict[str, Any]:
     return {"fused": len(f.poses), **{str(a): int(b) for a, b in zip(names, n)}}
 
 
-def _grasp_trials(obj: Any, poses: np.ndarray, trial_cfg: GraspTrialConfig, cfg: LearnConfig, seed: int,
+def _grasp_trials(obj: Any, fus: Fusion, trial_cfg: GraspTrialConfig, cfg: LearnConfig, seed: int,
                   hand: HandGeometry) -> TrialOutcomes:
-    """Grasp trials of the fused set; grasps that would drive the hand into the table under the
-    upright canonical object (``sim.table_clearance``) fail as ``table_collision`` unsimulated:
-    the trials float the object, the robot meets it on a table."""
+    """Grasp trials of the fused set in rounds of ``sim.grasp_batch``, the demo's own transfers
+    first, then the discriminated candidates most similar to the demo grasp first, until
+    ``sim.min_grasp_successes`` held (the rest stay untested). Grasps that would drive the hand
+    into the table under the upright canonical object (``sim.table_clearance``) fail as
+    ``table_collision`` unsimulated: the trials float the object, the robot meets it on a table."""
     t0 = time.perf_counter()
+    poses = fus.poses
     n = len(poses)
     from vil_app.grasping.collision import hand_spheres, plane_clearance
 
@@ -884,15 +904,28 @@ def _grasp_trials(obj: Any, poses: np.ndarray, trial_cfg: GraspTrialConfig, cfg:
         c, r, _ = hand_spheres(hand)
         clear = plane_clearance(poses, c, r, np.array([0.0, 0.0, 1.0]), 0.0,
                                 trial_cfg.pregrasp_offset) > cfg.sim.table_clearance
-    idx = np.nonzero(clear)[0]
-    res: list[GraspTrialResult] = run_grasp_trials(obj, poses[idx], trial_cfg, seed=seed, workers=cfg.workers,
-                                                   indices=idx)
     success = np.zeros(n, bool)
-    reason = np.full(n, "table_collision", dtype="U40")
-    for i, r in zip(idx, res):
-        success[i], reason[i] = r.success, r.reason
+    reason = np.where(clear, "not_tested", "table_collision").astype("U40")
+    tested = ~clear
+    queue = [int(i) for i in trial_order(fus) if clear[i]]
+    batch = max(1, cfg.sim.grasp_batch)
+    while queue and int(success.sum()) < cfg.sim.min_grasp_successes:
+        idx = np.array(queue[:batch])
+        queue = queue[batch:]
+        res: list[GraspTrialResult] = run_grasp_trials(obj, poses[idx], trial_cfg, seed=seed, workers=cfg.workers,
+                                                       indices=idx)
+        for i, r in zip(idx, res):
+            success[i], reason[i], tested[i] = r.success, r.reason, True
     traces = record_traces(obj, poses, success, trial_cfg, seed, cfg.sim.record_trials)
-    return TrialOutcomes(success, reason, np.ones(n, bool), time.perf_counter() - t0, traces)
+    return TrialOutcomes(success, reason, tested, time.perf_counter() - t0, traces)
+
+
+def trial_order(fus: Fusion) -> np.ndarray:
+    """Fused grasps in the order they are tried: the demo grasp's transfers (direct and
+    registered), then their perturbations, then the discriminated candidates; each group most
+    demo-similar first."""
+    prio = np.array([0 if o in ("registered", "transferred") else 1 if o == "perturbed" else 2 for o in fus.origin])
+    return np.lexsort((-fus.similarity, prio))
 
 
 def _rearrange_trials(kind: str, source: Any, target: Any, fus: Fusion, gt: TrialOutcomes, G: np.ndarray,
@@ -901,10 +934,7 @@ def _rearrange_trials(kind: str, source: Any, target: Any, fus: Fusion, gt: Tria
     perturbations), then the most
     demo-similar, at most ``sim.max_rearrange``."""
     t0 = time.perf_counter()
-    ok = np.nonzero(gt.success)[0]
-    prio = np.array([0 if fus.origin[i] in ("registered", "transferred") else 1 if fus.origin[i] == "perturbed" else 2
-                     for i in ok])
-    order = ok[np.lexsort((-fus.similarity[ok], prio))][: cfg.sim.max_rearrange]
+    order = np.array([i for i in trial_order(fus) if gt.success[i]], dtype=np.int64)[: cfg.sim.max_rearrange]
     out = run_rearrange_trials(kind, source, target, fus.poses[order], G, cfg.sim.rearrange, seed, cfg.workers)
     n = len(fus.poses)
     success = np.zeros(n, bool)

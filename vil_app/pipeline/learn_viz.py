@@ -114,9 +114,10 @@ def log_fusion(rec: rr.RecordingStream, cands: Any, fus: Any, hand: Any) -> None
 
 def log_grasp_trials(rec: rr.RecordingStream, canon_src: Any, fus: Any, gt: Any, hand: Any) -> None:
     _stage(rec, "grasp_trials")
-    cols = np.where(gt.success[:, None], np.array(SUCCESS)[None], np.array(FAILURE)[None]).astype(np.uint8)
-    rec.log("sim/grasp_trials/outcomes", rr.Points3D(_grasp_centres(fus.poses, hand).astype(np.float32), colors=cols,
-                                                     radii=0.004, labels=[str(x) for x in gt.reason]), static=True)
+    t = np.nonzero(gt.tested)[0]  # later rounds may leave the least demo-like grasps untested
+    cols = np.where(gt.success[t, None], np.array(SUCCESS)[None], np.array(FAILURE)[None]).astype(np.uint8)
+    rec.log("sim/grasp_trials/outcomes", rr.Points3D(_grasp_centres(fus.poses[t], hand).astype(np.float32), colors=cols,
+                                                     radii=0.004, labels=[str(x) for x in gt.reason[t]]), static=True)
     log_mesh(rec, "sim/grasp_trials/canonical", canon_src.mesh, (200, 200, 200))
     for i, tr in gt.traces.items():
         base = f"sim/grasp_trials/trial_{i}"
