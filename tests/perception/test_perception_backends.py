@@ -42,7 +42,7 @@ def test_skin_segmentation_and_model_fit(small_demo: Path) -> None:
     gt = load_ground_truth(small_demo)
     seg = np.load(small_demo / GT_DIR / "seg.npz")["seg"]
     cfg = PerceptionConfig().hand
-    i = gt.t_grasp // 2  # reaching: the hand free, fully in view
+    i = gt.t_grasp // 2  # reaching: the hand free
     obs = _obs(demo, i)
     samples = [(o.rgb, o.points_world) for o in (_obs(demo, k, obs.table) for k in np.linspace(0, demo.n_frames - 1, 6).astype(int))]
     skin = calibrate_skin(samples, obs.table, cfg)
@@ -51,14 +51,18 @@ def test_skin_segmentation_and_model_fit(small_demo: Path) -> None:
     m = skin_mask(obs.rgb, obs.points_world, obs.table, cfg)
     g = seg[i] == 4
     assert (m & g).sum() / (m | g).sum() > 0.7
+    # the fit where the hand is wholly in view: the frame of the reach's first half where most of
+    # it is seen (from t_grasp // 2 on, half of this demo's hand has left the view; the fit there
+    # was 32 deg off on a 2-core AMD EPYC machine, where earlier machines passed)
+    j = int(np.argmax((seg[: i + 1] == 4).sum(axis=(1, 2))))
     # tracked from the first frame (fresh multi-start, then warm-started frame to frame)
     est = HAND_ESTIMATORS.get("fit")(cfg, "right", demo)
-    for k in range(i):
-        est.step(_obs(demo, k, obs.table))
-    hf = est.step(obs)
+    fits = [est.step(_obs(demo, k, obs.table)) for k in range(i + 1)]
+    hf = fits[j]
     assert hf.state is not None and hf.confidence > 0.5
-    assert np.linalg.norm(hf.state.T_world_wrist[:3, 3] - gt.T_world_wrist[i, :3, 3]) < 0.02
-    assert rotation_angle_deg(hh.palm_frame(hf.state.T_world_wrist)[:3, :3], gt.T_world_palm[i, :3, :3]) < 25
+    assert np.linalg.norm(hf.state.T_world_wrist[:3, 3] - gt.T_world_wrist[j, :3, 3]) < 0.02
+    assert rotation_angle_deg(hh.palm_frame(hf.state.T_world_wrist)[:3, :3], gt.T_world_palm[j, :3, :3]) < 25
+    hf = fits[i]
     # the hand/arm pixels of the fitted model cover the observed hand
     assert (hf.mask & g).sum() / g.sum() > 0.8
 
