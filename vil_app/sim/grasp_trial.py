@@ -34,6 +34,7 @@ from vil_app.sim.scene import (
     cached_mesh_file,
     make_scene,
     pose_from_T,
+    prepare_collision,
     rigid_body,
 )
 
@@ -372,8 +373,7 @@ def run_grasp_trials(
     if workers <= 1 or len(jobs) <= 1:
         world = GraspTrialWorld(obj, cfg)
         return [world.run(T, s) for _, T, s in jobs]
-    # decompose once in this process so that workers only read the CoACD cache
-    GraspTrialWorld(obj, cfg)
+    prepare_collision(obj.mesh, cfg.physics)  # workers only read the pieces (they cannot run CoACD)
     ctx = mp.get_context("spawn")
     out: list[GraspTrialResult | None] = [None] * len(jobs)
     with ctx.Pool(workers, initializer=_worker_init, initargs=(obj, cfg)) as pool:
