@@ -32,6 +32,7 @@ from vil_app.sim.scene import (
     add_mesh_actor,
     add_table,
     cached_mesh_file,
+    convex_hull_file,
     make_scene,
     pose_from_T,
     prepare_collision,
@@ -141,7 +142,7 @@ class GraspTrialWorld:
         R = np.eye(3) if R_world_obj is None else np.asarray(R_world_obj, dtype=np.float64)
         self.T_world_obj0 = make_T(R, [0.0, 0.0, cfg.object_height])
         # hull files written once: every trial builds a fresh scene
-        self.obstacle_files = tuple(str(cached_mesh_file(m.convex_hull.copy().apply_transform(self.T_world_obj0)))
+        self.obstacle_files = tuple(convex_hull_file(str(cached_mesh_file(m.convex_hull.copy().apply_transform(self.T_world_obj0))))
                                     for m in obstacles)
         self.table_top = float(cfg.object_height + np.min(np.asarray(obj.mesh.vertices) @ R[2]))
         self._build()

@@ -14,6 +14,8 @@ import fcntl
 import hashlib
 import multiprocessing as mp
 import os
+import subprocess
+import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,16 +105,82 @@ def is_nearly_convex(mesh: trimesh.Trimesh, tol: float) -> bool:
 
 
 WELD_GRID_M = 2e-4
+COOK_JITTER_M = 1e-5
+COOK_ATTEMPTS = 6
+
+_COOK_CHECK = (
+    "import sys, warnings\n"
+    "warnings.simplefilter('ignore')\n"
+    "import sapien\n"
+    "m = sapien.physx.PhysxMaterial(0.5, 0.5, 0.0)\n"
+    "sapien.physx.PhysxCollisionShapeConvexMesh.load_multiple(filename=sys.argv[1], scale=[1.0, 1.0, 1.0], material=m)\n"
+)
+
+
+def physx_cooks(path: str | Path) -> bool:
+    """Whether PhysX cooks every convex piece of the mesh file ``path`` without crashing, tried
+    once in a child process, the verdict cached beside the file (``.cooks``).
+
+    Why a child process: PhysX's hull cooking segfaults on a few hulls and takes the whole
+    process with it (4 of the 15 CoACD pieces of ``mug_test_0007``, each 50-140 vertices and
+    5-45 cm^3; a 24-vertex subset of one crashed too, the same piece moved by its centroid or
+    by 0.01 mm did not). Nothing we measured tells such a hull beforehand. A load that fails
+    without crashing raises a VilError with PhysX's message."""
+    path = Path(path)
+    mark = Path(str(path) + ".cooks")
+    if mark.exists() and mark.stat().st_mtime >= path.stat().st_mtime:
+        return True
+    r = subprocess.run([sys.executable, "-c", _COOK_CHECK, str(path)], capture_output=True, text=True, timeout=600)
+    if r.returncode < 0:
+        return False
+    if r.returncode != 0:
+        raise VilError(f"PhysX cannot load the collision geometry {path}: {r.stderr.strip()[-800:]}")
+    mark.touch()
+    return True
+
+
+def _welded_hulls(mesh: trimesh.Trimesh, attempt: int) -> list[trimesh.Trimesh]:
+    """Each connected piece of ``mesh`` welded on the ``WELD_GRID_M`` grid and re-hulled; from the
+    second ``attempt`` on, the welded vertices are also moved by up to ``COOK_JITTER_M``
+    (seeded by the attempt), which breaks the exact degeneracies the grid makes."""
+    rng = np.random.default_rng([attempt, 1217])
+    hulls = []
+    for piece in mesh.split(only_watertight=False):
+        v = np.unique(np.round(np.asarray(piece.vertices) / WELD_GRID_M) * WELD_GRID_M, axis=0)
+        if len(v) < 4 or np.linalg.matrix_rank(v - v.mean(axis=0), tol=WELD_GRID_M) < 3:
+            continue  # a piece flat on the grid: nothing to collide with
+        if attempt > 0:
+            v = v + rng.uniform(-COOK_JITTER_M, COOK_JITTER_M, size=v.shape)
+        hulls.append(trimesh.convex.convex_hull(v))
+    return hulls
+
+
+def _write_cooking_hulls(mesh: trimesh.Trimesh, out: Path, what: str) -> str:
+    """``_welded_hulls`` of ``mesh`` written to ``out``: the first attempt that PhysX cooks."""
+    for attempt in range(COOK_ATTEMPTS):
+        hulls = _welded_hulls(mesh, attempt)
+        if not hulls:
+            raise VilError(f"{what} has no piece with a volume")
+        tmp = out.with_suffix(f".{os.getpid()}.tmp.ply")
+        trimesh.util.concatenate(hulls).export(tmp)
+        if physx_cooks(tmp):
+            tmp.replace(out)
+            Path(str(tmp) + ".cooks").replace(Path(str(out) + ".cooks"))
+            return str(out)
+        tmp.unlink()
+    raise VilError(f"PhysX crashed cooking the collision hulls of {what} in {COOK_ATTEMPTS} tries (each with the "
+                   f"vertices moved by up to {COOK_JITTER_M * 1e3:.2f} mm); repair or simplify the mesh")
 
 
 def convex_pieces_file(mesh_path: str, cfg: PhysicsConfig) -> str:
     """The CoACD pieces of the mesh file (SAPIEN's ``do_coacd``, cached beside it as
-    ``.coacd.ply``), each welded on a 0.2 mm grid and re-hulled, cached as ``.pieces.ply``.
+    ``.coacd.ply``), each welded on a 0.2 mm grid and re-hulled, checked to cook in PhysX
+    (``physx_cooks``), cached as ``.pieces.ply``.
 
     Why the weld: PhysX segfaulted cooking two of the 16 pieces CoACD made of one test mug
     (``mug_test_0008``), killing the whole process; both cooked once their vertices were snapped
-    to the grid (hull volume within 1.2 %). Nothing we measured (edge length, vertex count)
-    tells such a piece beforehand, so every piece is welded."""
+    to the grid (hull volume within 1.2 %). The weld alone did not make every mesh cook
+    (``mug_test_0007``), hence the check, and the jittered retries of ``_welded_hulls``."""
     from sapien.wrapper.coacd import do_coacd
 
     out = Path(mesh_path + ".pieces.ply")
@@ -123,21 +191,22 @@ def convex_pieces_file(mesh_path: str, cfg: PhysicsConfig) -> str:
                           resolution=cfg.coacd_resolution, preprocess_resolution=cfg.coacd_preprocess_resolution,
                           mcts_iterations=cfg.coacd_mcts_iterations, mcts_max_depth=cfg.coacd_mcts_max_depth,
                           mcts_nodes=cfg.coacd_mcts_nodes, seed=0)
-    if out.exists() and out.stat().st_mtime >= Path(coacd_file).stat().st_mtime:
+    if out.exists() and out.stat().st_mtime >= Path(coacd_file).stat().st_mtime and physx_cooks(out):
         return str(out)
     raw = trimesh.load(coacd_file, process=False, force="mesh")
-    hulls = []
-    for piece in raw.split(only_watertight=False):
-        v = np.unique(np.round(np.asarray(piece.vertices) / WELD_GRID_M) * WELD_GRID_M, axis=0)
-        if len(v) < 4 or np.linalg.matrix_rank(v - v.mean(axis=0), tol=WELD_GRID_M) < 3:
-            continue  # a piece flat on the grid: nothing to collide with
-        hulls.append(trimesh.convex.convex_hull(v))
-    if not hulls:
-        raise VilError(f"the convex decomposition of {mesh_path} has no piece with a volume")
-    tmp = out.with_suffix(f".{os.getpid()}.tmp.ply")
-    trimesh.util.concatenate(hulls).export(tmp)
-    tmp.replace(out)
-    return str(out)
+    return _write_cooking_hulls(raw, out, f"the convex decomposition of {mesh_path}")
+
+
+def convex_hull_file(mesh_path: str) -> str:
+    """A file PhysX cooks into the convex hull of the mesh file: the file itself where it cooks
+    (``physx_cooks``), else its welded hull (cached as ``.hull.ply``)."""
+    if physx_cooks(mesh_path):
+        return mesh_path
+    out = Path(mesh_path + ".hull.ply")
+    if out.exists() and physx_cooks(out):
+        return str(out)
+    hull = trimesh.load(mesh_path, process=False, force="mesh").convex_hull
+    return _write_cooking_hulls(hull, out, f"the convex hull of {mesh_path}")
 
 
 def add_mesh_actor(
@@ -155,7 +224,7 @@ def add_mesh_actor(
     b = scene.create_actor_builder()
     with _mesh_lock(mesh) as path:
         if is_nearly_convex(mesh, cfg.convex_tolerance):
-            b.add_convex_collision_from_file(path, material=material, density=cfg.object_density)
+            b.add_convex_collision_from_file(convex_hull_file(path), material=material, density=cfg.object_density)
         else:
             b.add_multiple_convex_collisions_from_file(convex_pieces_file(path, cfg), material=material,
                                                        density=cfg.object_density, decomposition="none")
@@ -194,7 +263,9 @@ def prepare_collision(mesh: trimesh.Trimesh, cfg: PhysicsConfig = PhysicsConfig(
     Call it before handing the mesh to pool workers: CoACD runs in a child process, which a
     pool's daemonic workers may not start."""
     with _mesh_lock(mesh) as path:
-        if not is_nearly_convex(mesh, cfg.convex_tolerance):
+        if is_nearly_convex(mesh, cfg.convex_tolerance):
+            convex_hull_file(path)
+        else:
             convex_pieces_file(path, cfg)
 
 
