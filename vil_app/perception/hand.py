@@ -52,13 +52,17 @@ class HandConfig:
     model_mask_m: float = 0.006
     """Pixels this close to the fitted hand surface are hand pixels too (not object)."""
     reinit_after_missing: int = 3
-    reinit_every: int = 4
-    recheck_every: int = 15
-    """Every this many frames a fresh initialisation competes with the tracked hand; it replaces
-    it when its loss is below ``recheck_ratio`` times the tracked one."""
-    recheck_ratio: float = 0.7
-    """While tracking, a fresh initialisation is tried at most every this many frames."""
     """Frames without a usable fit after which the next fit starts fresh."""
+    reinit_every: int = 4
+    """While tracking with low confidence, a fresh initialisation is tried at most every this
+    many frames."""
+    recheck_every: int = 10
+    """Every this many frames a fresh initialisation competes with the tracked hand; it replaces
+    it when its loss is below ``recheck_ratio`` times the tracked one. With 15, the bundled
+    pour_bottle demo's hand was tracked 5-8 cm off for 30 frames of the transport, at high
+    confidence, after a recheck took a wrong fit (primitive RMSE 7.3 mm); with 10 (or 5) the next
+    recheck recovers it (3.6 mm), at about 12 % more perception time (5: 40 %)."""
+    recheck_ratio: float = 0.7
     fit: FitConfig = field(default_factory=FitConfig)
 
 
