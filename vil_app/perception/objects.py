@@ -6,7 +6,9 @@ Backends (``OBJECT_SEGMENTERS``):
   hand are clustered (DBSCAN) into objects; each object keeps a point model (fused from the
   frames where it is seen) and is tracked by ICP. Each frame's ICP starts from two guesses,
   the object staying put and the object moving with the hand, so it follows the source when it
-  is lifted and occluded by the hand; the better registration wins. A frame's mask is the set of
+  is lifted and occluded by the hand; the better registration wins. An object near the hand
+  whose place the camera now sees through (free space where it stood) has been picked up and
+  moves with the hand, even when the hand hides it from the camera. A frame's mask is the set of
   observed pixels within a few mm of the registered model (plus adjacent pixels without depth).
 - ``masks-dir``: instance masks from ``masks/`` (an external segmenter); ids are objects, the
   points under each mask are that object's cloud; the motion is still registered by ICP.
@@ -67,6 +69,18 @@ class ObjectsConfig:
     before the object is moved (partial views under occlusion make ICP slide)."""
     footprint_min_height_m: float = -0.004
     """Low points (e.g. a container's floor) inside a resting object's footprint belong to it."""
+    free_space_margin_m: float = 0.01
+    """A model point is 'seen through' where the camera measures depth this much beyond it."""
+    vacated_share: float = 0.15
+    """An object near the hand has left its place once this share of its model's points (at the
+    pose it rests in) is seen through: the camera sees the table behind it. It is then picked up:
+    it moves with the hand even when the hand hides it (a mug grasped at the rim from above showed
+    5-20 of its points while carried, too few to register; resting models are seen through at
+    0-4 %). Only the first pick-up: after a release the object is tracked as before (applied to
+    re-grasps too, it moved a bottle with the hand's pose of the wrong frame after a spurious
+    release mid-transport)."""
+    anchor_still_m: float = 0.005
+    """The hand is at rest (grasping a hidden object) below this motion per frame."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +136,23 @@ def _nearest(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return cKDTree(b).query(a, k=1)[0]
 
 
+def _seen_through_share(points_world: np.ndarray, obs: FrameObservation, margin_m: float) -> float:
+    """Share of ``points_world`` (an object's model at a hypothesised pose) in front of which the
+    camera measured a surface more than ``margin_m`` farther away: free-space evidence that the
+    object is not there. Points hidden by something nearer (the hand, the object's own front)
+    are no evidence either way."""
+    from vil_app.perception.scene import project
+
+    uv, z = project(points_world, obs.K, obs.T_world_cam)
+    u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+    inside = (z > 0) & (u >= 0) & (v >= 0) & (u < obs.depth.shape[1]) & (v < obs.depth.shape[0])
+    d = obs.depth[v[inside], u[inside]]
+    measured = d > 0
+    if not measured.any():
+        return 0.0
+    return float((d[measured] > z[inside][measured] + margin_m).mean())
+
+
 def _voxel(points: np.ndarray, size: float, max_points: int) -> np.ndarray:
     p = np.asarray(_pcd(points).voxel_down_sample(size).points)
     if len(p) > max_points:
@@ -162,6 +193,10 @@ class _Obj:
     seen: list[np.ndarray]
     held: bool = False
     footprint: np.ndarray | None = None
+    anchor_palm: np.ndarray | None = None
+    """The palm pose when the object was last seen in its place (free-space test)."""
+    carried: bool = False
+    """The object has been held at some frame (the free-space test only finds the pick-up)."""
 
 
 class _TrackerBase:
@@ -198,7 +233,7 @@ class _TrackerBase:
         claimed = np.zeros(free.shape, bool)
         results = []
         for ob in self.objs:
-            T_new, fit = self._decide(ob, Q, hand, palm)
+            T_new, fit = self._decide(ob, Q, hand, palm, obs)
             results.append((ob, T_new, fit))
         # assign observed points to the nearest registered model
         dists = []
@@ -242,7 +277,8 @@ class _TrackerBase:
             return 0, sel
         return int((_nearest(Q[sel], pred) < cfg.assign_dist_m).sum()), sel
 
-    def _decide(self, ob: "_Obj", Q: np.ndarray, hand: HandFrame, palm: np.ndarray | None) -> tuple[np.ndarray, float]:
+    def _decide(self, ob: "_Obj", Q: np.ndarray, hand: HandFrame, palm: np.ndarray | None,
+                obs: FrameObservation) -> tuple[np.ndarray, float]:
         """The object's pose in this frame: stay, move with the hand (ICP-refined near the hand's
         motion) or, when free, wherever ICP takes it; with hysteresis between staying and held."""
         cfg = self.cfg
@@ -274,6 +310,9 @@ class _TrackerBase:
         fit_stay = n_stay / max(1, len(ob.model))
         best = max(cands, key=lambda c: c[0]) if cands else None
         few = cfg.min_object_points // 2
+        picked_up = None
+        if not ob.carried and hand_guess is not None:
+            picked_up = self._picked_up_unseen(ob, palm, obs, n_stay >= few)
         if ob.held:
             hand_c = next((c for c in cands if c[3] == "hand"), None)
             if hand_c is None:
@@ -284,11 +323,33 @@ class _TrackerBase:
                 return ob.T, fit_stay
             return hand_c[1], hand_c[2]
         if best is None or best[0] < few or best[0] <= n_stay * (1 + cfg.stay_margin) + 5:
+            if picked_up is not None:  # too little of it is seen to register, but its place is empty
+                ob.held = ob.carried = True
+                return picked_up, self._matches(ob, Q, picked_up)[0] / max(1, len(ob.model))
             return ob.T, fit_stay
         step = np.linalg.norm(best[1][:3, 3] - ob.T[:3, 3])
         if best[3] == "hand" and step > 0.002:
-            ob.held = True
+            ob.held = ob.carried = True
         return best[1], best[2]
+
+    def _picked_up_unseen(self, ob: "_Obj", palm: np.ndarray, obs: FrameObservation, seen_in_place: bool) -> np.ndarray | None:
+        """Free-space test of an object near the hand that was never carried: where its place is
+        seen through, the pose it has if it went with the hand since it was last seen in place
+        (None while it is in its place, or where that pose is seen through as well)."""
+        cfg = self.cfg
+        seen_through = _seen_through_share(apply_T(ob.T, ob.model), obs, cfg.free_space_margin_m)
+        palm_still = np.linalg.norm(palm[:3, 3] - self.prev_palm[:3, 3]) < cfg.anchor_still_m
+        if seen_through < cfg.vacated_share / 3 and (seen_in_place or palm_still):
+            # seen in its place, or hidden there by a hand at rest on it (grasping): the hand's
+            # pose it is carried from, should its place turn out empty later
+            ob.anchor_palm = palm
+            return None
+        if seen_through < cfg.vacated_share or ob.anchor_palm is None:
+            return None
+        T_h = palm @ np.linalg.inv(ob.anchor_palm) @ ob.T
+        if _seen_through_share(apply_T(T_h, ob.model), obs, cfg.free_space_margin_m) >= 0.5 * seen_through:
+            return None
+        return T_h
 
     def _footprint_pixels(self, obs: FrameObservation, ob: "_Obj", allowed: np.ndarray) -> np.ndarray:
         """Pixels low over the table inside the object's resting footprint (a container's floor)."""
