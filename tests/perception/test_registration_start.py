@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from vil_app.geometry.se3 import apply_T, make_T, rotation_angle_deg, rotvec_to_matrix
-from vil_app.perception.stage import registration_start
+from vil_app.perception.grasp import registration_start
 
 
 def _scene() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -164,6 +164,22 @@ def register_motion(src_pts_tg: np.ndarray, src_pts_tT: np.ndarray, init: np.nda
     return T
 
 
+def registration_start(kind: str, palm_tg: np.ndarray, palm_tT: np.ndarray, src_tg: np.ndarray,
+                       src_tT: np.ndarray) -> np.ndarray:
+    """The source's world motion t_g -> t_T that :func:`register_motion` starts from.
+
+    In the hand from t_g on, the source turns as the hand turns: the rotation is the hand's (the
+    tracked object's own rotation, from partial views of near-symmetric bodies, was 20-141 deg off
+    in 8 of 14 benchmark demos). Where it is at t_T: a pour still holds it, so the translation is
+    the hand's too; a place has let go of it, and the hand has moved on (up to 12 cm in the
+    benchmark's demos) while the resting source is in view: there its tracked centroid gives the
+    translation."""
+    M = palm_tT @ invert_T(palm_tg)
+    if kind == "place":
+        M[:3, 3] = src_tT.mean(axis=0) - M[:3, :3] @ src_tg.mean(axis=0)
+    return M
+
+
 def object_frame(points_world: np.ndarray) -> np.ndarray:
     """World axes at the centroid of a cloud (the frame we give an observed object)."""
     return make_T(None, np.asarray(points_world).mean(0))

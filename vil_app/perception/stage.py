@@ -32,6 +32,7 @@ from vil_app.perception.grasp import (
     grasp_poses,
     grasp_timing,
     hand_source_distance,
+    registration_start,
 )
 from vil_app.perception.hand import HAND_ESTIMATORS, FrameObservation, HandFrame, calibrate_skin
 from vil_app.perception.objects import OBJECT_SEGMENTERS, ObjectTrack, assign_roles
@@ -184,23 +185,6 @@ def perceive(demo: Demo, cfg: PerceptionConfig | None = None, rec: Any = None) -
 
         log_demonstration(rec, demo, dem, tracks=(src, tgt))
     return dem
-
-
-def registration_start(kind: str, palm_tg: np.ndarray, palm_tT: np.ndarray, src_tg: np.ndarray,
-                       src_tT: np.ndarray) -> np.ndarray:
-    """The source's world motion t_g -> t_T that its registration starts from.
-
-    In the hand from t_g on, the source turns as the hand turns: the rotation is the hand's (the
-    tracked object's own rotation, from partial views of near-symmetric bodies, was 20-141 deg off
-    in 8 of 16 demos). Where it stays: a pour holds it at t_T, so the translation is the hand's
-    too; a place has let go of it before t_T, and the hand has moved on (up to 12 cm in the
-    benchmark's demos), while the resting source is in view: there its tracked centroid gives
-    the translation."""
-    M = palm_tT @ invert_T(palm_tg)
-    if kind == "place":
-        M = M.copy()
-        M[:3, 3] = src_tT.mean(axis=0) - M[:3, :3] @ src_tg.mean(axis=0)
-    return M
 
 
 def source_centroids(dem: Demonstration) -> np.ndarray:
