@@ -13,12 +13,22 @@ target's likewise at t_T. The grasp pose is the palm (docs/hand_frame.md) in tha
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import apply_T, invert_T, make_T, rotation_angle_deg
+from vil_app.geometry.se3 import apply_T, invert_T, make_T, rotation_angle_deg, rotvec_to_matrix
+from vil_app.perception.revolution import (
+    Profile,
+    RevolutionConfig,
+    fit_axis,
+    floor_height,
+    is_revolution,
+    perpendicular,
+    register_to_profile,
+)
+from vil_app.perception.scene import TablePlane
 
 
 @dataclass(frozen=True)
@@ -29,9 +39,11 @@ class GraspConfig:
     """Bi-KVIL: the hand is near the object below this distance."""
     still_m: float = 0.005
     """The palm counts as still (grasping, not yet lifting) below this motion per frame (15 fps)."""
-    max_walkback: int = 2
+    max_walkback: int = 4
     """At most this many frames between the grasp and the detected start of the object's motion
-    (the detection lags by about that much)."""
+    (the detection lags by up to that much: a bottle lifted by its neck was found moving 4 frames
+    after it had left the table; with 2, t_g came 2 frames late in 4 of 28 benchmark demos, the
+    bottle 1.2-1.6 cm up already)."""
     move_thresh_m: float = 0.003
     """The source 'starts moving' once its centroid has left its rest position by this much."""
     rest_dist_m: float = 0.006
@@ -54,6 +66,18 @@ class GraspConfig:
     lie within ``icp_max_dist_m`` of the model it moves: ICP on a partial view of a nearly
     symmetric body then slides it (on the bundled pour_mug demo: 1.1 cm / 5 deg from the truth
     by the hand, 2.7 cm / 18 deg after ICP)."""
+    revolution: RevolutionConfig = field(default_factory=RevolutionConfig)
+    """A source that is a body of revolution is registered by its profile (see
+    :func:`register_revolution`)."""
+    view_margin_m: float = 0.04
+    """The source's view: points within this margin of where the registration starts it ..."""
+    view_target_dist_m: float = 0.008
+    """... that are farther than this from the target's model ..."""
+    voxel_m: float = 0.003
+    min_view_points: int = 30
+    min_revolution_fitness: float = 0.8
+    """The profile registration is used where at least this share of the view lies on it (and
+    more than at the start)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,6 +204,85 @@ def registration_start(kind: str, palm_tg: np.ndarray, palm_tT: np.ndarray, src_
     return M
 
 
+def resting_cloud(T_world_obj: np.ndarray, seen_points: tuple[np.ndarray, ...], t_g: int, voxel_m: float) -> np.ndarray:
+    """The source as it was seen resting before the grasp: its observed points over the frames
+    up to t_g where its tracked pose is the one at t_g, fused (voxel grid). Unlike the tracker's
+    model, no point here was placed with a carried pose (a bottle's model, grown while it was
+    carried 2-8 cm off along its axis, stretched along it)."""
+    import open3d as o3d
+
+    same = [t for t in range(t_g + 1) if np.abs(T_world_obj[t] - T_world_obj[t_g]).max() < 1e-9 and len(seen_points[t])]
+    if not same:
+        return np.zeros((0, 3))
+    P = np.concatenate([seen_points[t] for t in same])
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P.astype(np.float64)))
+    out = np.asarray(pcd.voxel_down_sample(voxel_m).points)
+    return out[np.lexsort(out.T[::-1])]
+
+
+def source_view(points_world: np.ndarray, hand_mask: np.ndarray, table: TablePlane, predicted: np.ndarray,
+                target_cloud: np.ndarray, placed: bool, cfg: GraspConfig) -> np.ndarray:
+    """The source's points in one frame, segmented afresh (the tracker assigns points near its
+    own, possibly slid, pose): valid, in the workspace, not hand, within ``cfg.view_margin_m`` of
+    the ``predicted`` source cloud (and, for a placed source, of the target it was put in), not
+    on the target's model; for a placed source the largest connected cluster of those."""
+    import open3d as o3d
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+
+    ok = np.isfinite(points_world[..., 0]) & ~ndimage.binary_dilation(hand_mask, iterations=3)
+    P = points_world[ok]
+    P = P[table.in_workspace(P)]
+    box = np.concatenate([predicted, target_cloud]) if placed else predicted
+    lo, hi = box.min(0) - cfg.view_margin_m, box.max(0) + cfg.view_margin_m
+    P = P[np.all((P >= lo) & (P <= hi), axis=1)]
+    if len(P) and len(target_cloud):
+        P = P[cKDTree(target_cloud).query(P)[0] > cfg.view_target_dist_m]
+    if len(P) == 0:
+        return P
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P.astype(np.float64))).voxel_down_sample(cfg.voxel_m)
+    V = np.asarray(pcd.points)
+    V = V[np.lexsort(V.T[::-1])]
+    if placed and len(V) >= 10:
+        lab = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(V)).cluster_dbscan(eps=0.01, min_points=5))
+        if (lab >= 0).any():
+            V = V[lab == np.bincount(lab[lab >= 0]).argmax()]
+    return V
+
+
+def register_revolution(rest: np.ndarray, view: np.ndarray, start: np.ndarray, table: TablePlane,
+                        cfg: GraspConfig) -> np.ndarray | None:
+    """The source's motion t_g -> t_T where it is a body of revolution (else None): its resting
+    cloud's profile registered to the view, from ``start`` and from ``start`` moved onto the
+    view's centroid, each also upside down; the spin about the axis stays the hand's (a view
+    cannot see it). None also where the view is too small or explains too little.
+
+    On the benchmark's 14 bottle demos (2026-12-18) ICP from the hand's motion was kept in 4
+    (the trust test) and slid elsewhere; the profile registration put 9 within 1.5 cm / 10 deg."""
+    rc = cfg.revolution
+    if len(rest) < 50 or len(view) < cfg.min_view_points:
+        return None
+    axis = fit_axis(rest, table.normal, rc)
+    if not is_revolution(axis, rc):
+        return None
+    floor = floor_height(axis, table.normal, float(table.height(axis.point[None])[0]), rc)
+    profile = Profile(rest, axis, rc, floor)
+    # the start as it is and upside down (turned half a turn about its axis' middle, which a hand
+    # fit 140 deg off needs), each also moved onto the view's centroid
+    flipped = start @ make_T(rotvec_to_matrix(perpendicular(axis.direction) * np.pi), None)
+    flipped[:3, 3] += apply_T(start, axis.point[None])[0] - apply_T(flipped, axis.point[None])[0]
+    starts = []
+    for s in (start, flipped):
+        centred = s.copy()
+        centred[:3, 3] += view.mean(0) - apply_T(s, rest).mean(0)
+        starts += [s, centred]
+    fit0 = float((profile.distance((view - start[:3, 3]) @ start[:3, :3]) < rc.inlier_m).mean())
+    M, fit = register_to_profile(profile, view, starts, rc)
+    if fit < cfg.min_revolution_fitness or fit <= fit0:
+        return None
+    return M
+
+
 def object_frame(points_world: np.ndarray) -> np.ndarray:
     """World axes at the centroid of a cloud (the frame we give an observed object)."""
     return make_T(None, np.asarray(points_world).mean(0))
@@ -187,14 +290,15 @@ def object_frame(points_world: np.ndarray) -> np.ndarray:
 
 def grasp_poses(t_g: int, t_T: int, palm: np.ndarray, src_cloud_tg: np.ndarray, src_cloud_tT_model: np.ndarray,
                 src_seen_tT: np.ndarray, tgt_cloud_tT: np.ndarray, motion_track: np.ndarray,
-                cfg: GraspConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                cfg: GraspConfig, motion: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Source frame at t_g, target frame at t_T, palm in the source frame, the registered source
-    motion t_g -> t_T and the source pose in the target frame at t_T."""
+    motion t_g -> t_T (``motion`` where already registered, else :func:`register_motion` from
+    ``motion_track``) and the source pose in the target frame at t_T."""
     T_ws = object_frame(src_cloud_tg)
     T_wt = object_frame(tgt_cloud_tT)
     T_sp = invert_T(T_ws) @ palm[t_g]
-    # refine the tracked motion by registering the t_g cloud onto what is seen at t_T
-    motion = register_motion(src_cloud_tg, src_seen_tT if len(src_seen_tT) >= 30 else src_cloud_tT_model, motion_track, cfg)
+    if motion is None:  # refine the tracked motion by registering the t_g cloud onto what is seen at t_T
+        motion = register_motion(src_cloud_tg, src_seen_tT if len(src_seen_tT) >= 30 else src_cloud_tT_model, motion_track, cfg)
     T_ts = invert_T(T_wt) @ motion @ T_ws
     return T_ws, T_wt, T_sp, motion, T_ts
 

@@ -32,7 +32,10 @@ from vil_app.perception.grasp import (
     grasp_poses,
     grasp_timing,
     hand_source_distance,
+    register_revolution,
     registration_start,
+    resting_cloud,
+    source_view,
 )
 from vil_app.perception.hand import HAND_ESTIMATORS, FrameObservation, HandFrame, calibrate_skin
 from vil_app.perception.objects import OBJECT_SEGMENTERS, ObjectTrack, assign_roles
@@ -158,8 +161,16 @@ def perceive(demo: Demo, cfg: PerceptionConfig | None = None, rec: Any = None) -
     src_tg, src_tT = cloud(src, t_g), cloud(src, t_T)
     tgt_tg, tgt_tT = cloud(tgt, t_g), cloud(tgt, t_T)
     motion_track = registration_start(demo.task.kind, palm[t_g], palm[t_T], src_tg, src_tT)
+    # a body of revolution is registered by its profile, on a view segmented afresh: for a placed
+    # source in the last frame (it rests from t_T on; the hand has gone farthest), else at t_T
+    rest = resting_cloud(src.T_world_obj, src.seen_points, t_g, cfg.grasp.voxel_m)
+    placed = demo.task.kind == "place"
+    t_v = n - 1 if placed else t_T
+    view = source_view(pointmap_world(demo.depth(t_v), K, T_wc), hands[t_v].mask, table, apply_T(motion_track, rest),
+                       cloud(tgt, t_v), placed, cfg.grasp) if len(rest) else rest
+    motion_rev = register_revolution(rest, view, motion_track, table, cfg.grasp)
     T_ws, T_wt, T_sp, motion, T_ts = grasp_poses(t_g, t_T, palm, src_tg, src_tT, src.seen_points[t_T], tgt_tT,
-                                                 motion_track, cfg.grasp)
+                                                 motion_track, cfg.grasp, motion=motion_rev)
     # the source frame through the video (its tracked motion applied to the frame at t_g)
     T_world_source = np.einsum("nij,jk->nik", src.T_world_obj, invert_T(src.T_world_obj[t_g]) @ T_ws)
     T_world_target = np.einsum("nij,jk->nik", tgt.T_world_obj, invert_T(tgt.T_world_obj[t_T]) @ T_wt)
