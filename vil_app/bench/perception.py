@@ -6,6 +6,12 @@ each: t_g error, wrist position / palm orientation error at the true grasp frame
 21-keypoint error over frames where the hand is seen, object mask IoU (median over frames),
 roles, the source-relative-to-target pose at t_T, primitive reproduction RMSE and adaptation
 error, runtime.
+
+Where the source is a body of revolution (a bottle), its turn about its own axis cannot be seen
+in any view and does not change the task (the hand's pose relative to the target is what a robot
+reproduces): such a relation is also scored by the angle between the true and the perceived axis
+(``rel_r_err_axis_deg``), as symmetric objects are in pose benchmarks. Both are reported; the
+full rotation error stays the headline number.
 """
 
 from __future__ import annotations
@@ -71,6 +77,13 @@ def evaluate(demo_dir: Path, dem: Any) -> dict[str, Any]:
     rel_gt = invert_T(gt.T_world_target[tT]) @ gt.T_world_source[tT]
     out["rel_t_err_cm"] = float(np.linalg.norm(rel_est[:3, 3] - rel_gt[:3, 3]) * 100)
     out["rel_r_err_deg"] = float(rotation_angle_deg(rel_est[:3, :3], rel_gt[:3, :3]))
+    axis = revolution_axis(gt.source.mesh)
+    out["source_revolution"] = axis is not None
+    if axis is not None:
+        c = float(np.clip((rel_est[:3, :3] @ axis) @ (rel_gt[:3, :3] @ axis), -1.0, 1.0))
+        out["rel_r_err_axis_deg"] = float(np.degrees(np.arccos(c)))
+    else:
+        out["rel_r_err_axis_deg"] = out["rel_r_err_deg"]
     # movement primitive: reproduction of the perceived palm trajectory, adaptation
     roll = dem.vmp.rollout(dem.n_frames)
     ok = dem.hand_observed
@@ -90,6 +103,26 @@ def evaluate(demo_dir: Path, dem: Any) -> dict[str, Any]:
     out["runtime_s"] = float(dem.timings.get("total_s", float("nan")))
     out["runtime_90_s"] = out["runtime_s"] / dem.n_frames * 90.0
     return out
+
+
+def revolution_axis(mesh: Any, tol_m: float = 5e-4) -> np.ndarray | None:
+    """The mesh frame's z axis where the mesh is a body of revolution about it (points of its
+    surface turned about z by a few angles stay on it within ``tol_m``), else None."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32))
+    pts = np.asarray(mesh.sample(400, seed=0))
+    for a in (0.37, 1.3, 2.9):
+        q = (pts @ rotvec_to_matrix([0.0, 0.0, a]).T).astype(np.float32)
+        d = scene.compute_distance(o3d.core.Tensor(q)).numpy()
+        if np.quantile(d, 0.99) > tol_m:
+            return None
+    return np.array([0.0, 0.0, 1.0])
+
+
+def _within(r: dict[str, Any], key: str) -> bool:
+    return r["rel_t_err_cm"] <= TARGETS["rel_t_err_cm"] and r[key] <= TARGETS["rel_r_err_deg"]
 
 
 def run_one(demo_dir: Path) -> dict[str, Any]:
@@ -148,13 +181,15 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 3) -> dict[str, Any
             "rel_t_err_cm_max": float(max(r["rel_t_err_cm"] for r in ok)),
             "rel_r_err_deg_median": float(np.median([r["rel_r_err_deg"] for r in ok])),
             "rel_r_err_deg_max": float(max(r["rel_r_err_deg"] for r in ok)),
+            "rel_within": f"{sum(_within(r, 'rel_r_err_deg') for r in ok)}/{len(ok)}",
+            "rel_within_up_to_spin": f"{sum(_within(r, 'rel_r_err_axis_deg') for r in ok)}/{len(ok)}",
             "vmp_rmse_mm_max": float(max(r["vmp_rmse_mm"] for r in ok)),
             "vmp_adapt_err_mm_max": float(max(r["vmp_adapt_err_mm"] for r in ok)),
             "runtime_90_s_max": float(max(r["runtime_90_s"] for r in ok)),
         })
     table = Table(title="perception vs ground truth")
     cols = ["demo", "kind", "t_g err", "wrist cm", "palm deg", "kp cm", "IoU", "roles", "rel cm", "rel deg",
-            "vmp mm", "adapt mm", "s/90fr"]
+            "rel axis deg", "vmp mm", "adapt mm", "s/90fr"]
     for c in cols:
         table.add_column(c)
     for r in rows:
@@ -163,7 +198,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 3) -> dict[str, Any
             continue
         table.add_row(r["demo"], r["kind"], str(r["t_g_err_frames"]), f"{r['wrist_err_cm']:.2f}", f"{r['palm_rot_err_deg']:.1f}",
                       f"{r['keypoint_err_cm_mean']:.2f}", f"{r['mask_iou_median']:.3f}", "yes" if r["roles_correct"] else "NO",
-                      f"{r['rel_t_err_cm']:.2f}", f"{r['rel_r_err_deg']:.1f}", f"{r['vmp_rmse_mm']:.2f}",
+                      f"{r['rel_t_err_cm']:.2f}", f"{r['rel_r_err_deg']:.1f}",
+                      f"{r['rel_r_err_axis_deg']:.1f}" if r["source_revolution"] else "-", f"{r['vmp_rmse_mm']:.2f}",
                       f"{r['vmp_adapt_err_mm']:.1e}", f"{r['runtime_90_s']:.1f}")
     Console().print(table)
     Console().print(summary)
