@@ -268,6 +268,32 @@ def _extents(points: np.ndarray) -> np.ndarray:
     return np.maximum(np.sort(e)[::-1], 1e-3)
 
 
+def _pour_diagnostics(sim: Any, side: str, src: Any, T_goal_planned: np.ndarray, T_goal: np.ndarray,
+                      T_grasp: np.ndarray, T_obj_start: np.ndarray, T_palm_obj_lifted: np.ndarray) -> dict[str, Any]:
+    """Evaluation only (the true objects): where the plan would have put the source had it sat in
+    the hand as it stood before the grasp, where it is, how its pose in the hand changed since the
+    grasp and since the lift, and how far the palm is from its goal. Separates a wrong plan from a
+    source that moved in the hand (pour_bottle, 2026-12-18: plans 0.3-0.9 cm from the bowl's axis
+    poured 6-9 cm off it)."""
+    from vil_app.sim.rearrange import opening_centre
+
+    T_planned = T_goal_planned @ invert_T(T_grasp) @ T_obj_start
+    T_src, T_palm = sim.object_pose("source"), sim.link_pose(f"{side}_palm")
+    T_tw = invert_T(sim.object_pose("target"))
+    out: dict[str, Any] = {}
+    for name, T_s in (("planned", T_planned), ("final", T_src)):
+        out[f"{name}_opening_in_target"] = [float(x) for x in (T_tw @ T_s @ np.append(opening_centre(src), 1.0))[:3]]
+    out["planned_radial"] = float(np.linalg.norm(out["planned_opening_in_target"][:2]))
+    out["robot_in_target"] = [float(x) for x in (T_tw @ np.append(sim.link_pose(f"{side}_shoulder_1")[:3, 3], 1.0))[:3]]
+    out["goal_tracking_error_m"] = float(np.linalg.norm(T_palm[:3, 3] - T_goal[:3, 3]))
+    out["goal_correction_m"] = float(np.linalg.norm(T_goal[:3, 3] - T_goal_planned[:3, 3]))
+    for name, T_ref in (("grasp", invert_T(T_grasp) @ T_obj_start), ("lift", T_palm_obj_lifted)):
+        d = invert_T(T_ref) @ invert_T(T_palm) @ T_src
+        out[f"in_hand_change_since_{name}_m"] = float(np.linalg.norm(d[:3, 3]))
+        out[f"in_hand_change_since_{name}_deg"] = float(rotation_angle_deg(np.eye(3), d[:3, :3]))
+    return out
+
+
 def _line(T_a: np.ndarray, T_b: np.ndarray, n: int) -> list[np.ndarray]:
     """``n`` poses from ``T_a`` (excluded) to ``T_b`` on the straight line between their origins,
     with ``T_b``'s rotation (here both have the same one)."""
@@ -947,6 +973,7 @@ class Executor:
                 return self._finish(report, sim)
             dt = cfg.transport_seconds / len(transport)
             sim.track_arm(self.side, q_transport, [dt] * len(transport))
+            T_goal_planned = T_goal
             if cfg.locate_in_hand:
                 axis = tg.T_world_canon[:3, 2] if round_source else None
                 T_goal = self._correct_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, report, axis)
@@ -967,6 +994,8 @@ class Executor:
 
         if skill.kind == "pour":
             sim.settle(0.5)
+            report.metrics.update(_pour_diagnostics(sim, self.side, src, T_goal_planned, T_goal, T_grasp, T_obj_start,
+                                                    T_rel0 @ drift))
             res = check_pour(src, tgt, sim.object_pose("source"), sim.object_pose("target"))
         else:
             traj = self._set_down(sim, T_goal, report)
