@@ -29,6 +29,7 @@ from vil_app.io import atomic_write_text
 from vil_app.motion.approach import ApproachConfig
 from vil_app.motion.arm_collision import ArmCheckConfig
 from vil_app.motion.ik import IKConfig
+from vil_app.perception.single_view import HeldObjectConfig, locate_held_object
 from vil_app.pipeline.target_completion import TargetCompletionConfig, complete_target
 from vil_app.rendering.noise import DepthNoise, apply_depth_noise
 from vil_app.sim.grasp_trial import GraspCheckConfig, MeshGraspChecker
@@ -149,6 +150,8 @@ class ExecuteConfig:
     max_in_hand_shift: float = 0.06
     """A located shift larger than this (m), or a turn beyond ``max_in_hand_turn_deg``, is not trusted."""
     max_in_hand_turn_deg: float = 45.0
+    held: HeldObjectConfig = field(default_factory=HeldObjectConfig)
+    """Locating the source in the hand (search radius about the prediction, ICP)."""
     final_seconds: float = 1.0
     goal_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
     """Turns of the placement goal about the target's axis tried, in order, when the goal is
@@ -376,7 +379,6 @@ class Executor:
         return the hand goal that brings it, as it is held now, to its planned goal.
         ``symmetry_axis``: the source's axis (world, at the grasp) when it is symmetric about it;
         the located turn about that axis is then dropped (unobservable, and harmless)."""
-        from vil_app.perception.single_view import locate_held_object
 
         cfg = self.cfg
         T_hand = sim.link_pose(f"{self.side}_palm")
@@ -388,7 +390,7 @@ class Executor:
         D0 = T_hand @ invert_T(T_grasp)
         model = src_cloud @ D0[:3, :3].T + D0[:3, 3]
         _, depth, K, T_wc, robot_meshes = self._head_view(sim, rng)
-        est = locate_held_object(depth, K, T_wc, model, robot_meshes, tgt_cloud)
+        est = locate_held_object(depth, K, T_wc, model, robot_meshes, tgt_cloud, cfg.held)
         if est is None:
             report.metrics["in_hand"] = "not_visible"
             return T_goal
