@@ -61,5 +61,6 @@ def test_outputs_and_recording(perceived: Path) -> None:
     assert np.allclose(back.vmp.rollout(20), dem.vmp.rollout(20))
     paths = read_entity_paths(perceived / "perceive.rrd")
     for e in ("/demo/camera/rgb", "/demo/camera/depth", "/demo/camera/masks", "/demo/hand",
-              "/demo/objects/source/cloud", "/demo/objects/target/cloud", "/demo/grasp/palm", "/demo/primitive"):
+              "/demo/objects/source/cloud", "/demo/objects/target/cloud", "/demo/grasp/palm", "/demo/primitive",
+              "/demo/release/source_registered"):
         assert e in paths, (e, sorted(paths)[:30])

@@ -3,8 +3,9 @@
 Per frame (timeline ``frame``): ``demo/camera/{rgb,depth}``, ``demo/camera/masks`` (source 1,
 target 2), ``demo/hand`` (21-keypoint skeleton), ``demo/hand/palm`` (palm frame),
 ``demo/objects/{source,target}/cloud``; static: ``demo/table``, ``demo/grasp`` (palm frame at
-t_g and the source cloud then), ``demo/primitive`` (the movement primitive's trajectory), and
-``demo/events`` text markers at t_g and t_T.
+t_g and the source cloud then), ``demo/release`` (the source as tracked and as the registered
+relation puts it at t_T, the target), ``demo/primitive`` (the movement primitive's trajectory),
+and ``demo/events`` text markers at t_g and t_T.
 """
 
 from __future__ import annotations
@@ -46,6 +47,11 @@ def log_demonstration(rec: rr.RecordingStream, demo: Any, dem: Any, tracks: tupl
     rec.log("demo/grasp/source_cloud", rr.Points3D(dem.source_cloud_tg.astype(np.float32), colors=SOURCE_COLOR, radii=0.002),
             static=True)
     rec.log("demo/release/source_cloud", rr.Points3D(dem.source_cloud_tT.astype(np.float32), colors=SOURCE_COLOR, radii=0.002),
+            static=True)
+    # where the registered relation puts the source at t_T (its cloud at t_g moved by the registered
+    # motion), beside where the tracker has it (``source_cloud``)
+    rec.log("demo/release/source_registered",
+            rr.Points3D(apply_T(dem.source_motion, dem.source_cloud_tg).astype(np.float32), colors=(250, 200, 60), radii=0.002),
             static=True)
     rec.log("demo/release/target_cloud", rr.Points3D(dem.target_cloud_tT.astype(np.float32), colors=TARGET_COLOR, radii=0.002),
             static=True)
