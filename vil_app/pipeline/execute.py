@@ -147,10 +147,14 @@ class ExecuteConfig:
     locate_in_hand: bool = True
     """Above the goal, look at the held source and correct the goal for how it sits in the hand."""
     look_seconds: float = 0.4
-    max_in_hand_shift: float = 0.06
-    """A located shift larger than this (m), or a turn beyond ``max_in_hand_turn_deg``, is not trusted."""
+    max_in_hand_shift: float = 0.10
+    """A located shift larger than this (m), or a turn beyond ``max_in_hand_turn_deg``, is not
+    trusted. (A bottle grasped for pouring moved 2-8 cm in the hand while it closed; with 6 cm, and
+    a 5 cm search radius, an 8.1 cm shift the look had found was dropped and the bottle poured
+    outside the bowl. With 10 cm and 8 cm: 6 trials each of the four tasks, seed 0, 2026-12-18, the
+    same outcomes in pour_mug, place_mug and place_bottle, one more pour_bottle success.)"""
     max_in_hand_turn_deg: float = 45.0
-    held: HeldObjectConfig = field(default_factory=HeldObjectConfig)
+    held: HeldObjectConfig = field(default_factory=lambda: HeldObjectConfig(search_radius_m=0.08))
     """Locating the source in the hand (search radius about the prediction, ICP)."""
     final_seconds: float = 1.0
     goal_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)

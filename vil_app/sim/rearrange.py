@@ -222,7 +222,7 @@ class RearrangeTrialConfig:
     approach_time: float = 0.35  # s
     support_rest_time: float = 0.2  # s the source settles on the support before the hand closes
     locate_in_hand: bool = True  # above the goal, correct the hand goal for the source's pose in the hand
-    max_in_hand_shift: float = 0.06  # m: larger corrections are not applied (as in execute)
+    max_in_hand_shift: float = 0.06  # m: larger corrections are not applied (execute: 0.10 since 2026-12-18)
     max_in_hand_turn_deg: float = 45.0
     check: RearrangeCheckConfig = field(default_factory=RearrangeCheckConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
