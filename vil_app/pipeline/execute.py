@@ -146,6 +146,12 @@ class ExecuteConfig:
     """The source is over the target where within this distance (m, plan view) of it."""
     locate_in_hand: bool = True
     """Above the goal, look at the held source and correct the goal for how it sits in the hand."""
+    locate_after_lift: bool = True
+    """Look at a held round source (a bottle) right after the lift too. The closing moved bottles
+    2-8 cm in the hand, and above the goal the arm hid them from the head camera in 2 of 6
+    pour_bottle trials. Measured 2026-12-18, 6 trials per task, seed 0: pour_bottle R 1/6 -> 3/6,
+    place_bottle unchanged. Mugs are not looked at then: place_mug lost one of 6 (its located
+    pose at the lift was off), pour_mug was unchanged."""
     look_seconds: float = 0.4
     max_in_hand_shift: float = 0.10
     """A located shift larger than this (m), or a turn beyond ``max_in_hand_turn_deg``, is not
@@ -378,11 +384,13 @@ class Executor:
 
     def _correct_goal(self, sim: Any, rng: np.random.Generator, T_goal: np.ndarray, T_grasp: np.ndarray,
                       src_cloud: np.ndarray, tgt_cloud: np.ndarray, report: TrialReport,
-                      symmetry_axis: np.ndarray | None = None) -> np.ndarray:
+                      symmetry_axis: np.ndarray | None = None, key: str = "in_hand") -> tuple[np.ndarray, np.ndarray]:
         """Look at the held source, locate it (the grasp may have shifted it in the hand) and
         return the hand goal that brings it, as it is held now, to its planned goal.
         ``symmetry_axis``: the source's axis (world, at the grasp) when it is symmetric about it;
-        the located turn about that axis is then dropped (unobservable, and harmless)."""
+        the located turn about that axis is then dropped (unobservable, and harmless).
+        Returns the goal and the grasp pose that describes how the source is held now (``T_grasp``
+        itself where nothing was corrected); ``key`` names the metrics."""
 
         cfg = self.cfg
         T_hand = sim.link_pose(f"{self.side}_palm")
@@ -396,8 +404,8 @@ class Executor:
         _, depth, K, T_wc, robot_meshes = self._head_view(sim, rng)
         est = locate_held_object(depth, K, T_wc, model, robot_meshes, tgt_cloud, cfg.held)
         if est is None:
-            report.metrics["in_hand"] = "not_visible"
-            return T_goal
+            report.metrics[key] = "not_visible"
+            return T_goal, T_grasp
         if self.rec is not None:
             from vil_app.viz.core import log_points
 
@@ -411,19 +419,19 @@ class Executor:
             C = make_T(R, C[:3, :3] @ centre + C[:3, 3] - R @ centre)
         shift = float(np.linalg.norm(C[:3, :3] @ centre + C[:3, 3] - centre))
         turn = float(rotation_angle_deg(C[:3, :3], np.eye(3)))
-        report.metrics.update({"in_hand_shift_m": shift, "in_hand_turn_deg": turn, "in_hand_fitness": est.fitness})
+        report.metrics.update({f"{key}_shift_m": shift, f"{key}_turn_deg": turn, f"{key}_fitness": est.fitness})
         if shift > cfg.max_in_hand_shift or turn > cfg.max_in_hand_turn_deg or est.fitness < 0.5:
-            report.metrics["in_hand"] = "implausible"
-            return T_goal
+            report.metrics[key] = "implausible"
+            return T_goal, T_grasp
         D = C @ D0
         T_new = T_goal @ invert_T(T_grasp) @ invert_T(D) @ T_hand
         try:
             sim.plan_hand_poses(self.side, [T_new])
         except VilError:
-            report.metrics["in_hand"] = "corrected_goal_unreachable"
-            return T_goal
-        report.metrics["in_hand"] = "corrected"
-        return T_new
+            report.metrics[key] = "corrected_goal_unreachable"
+            return T_goal, T_grasp
+        report.metrics[key] = "corrected"
+        return T_new, invert_T(D) @ T_hand
 
     def _observe(self, sim: Any, rng: np.random.Generator) -> tuple[Any, Any, np.ndarray]:
         """Head camera RGB-D (with the depth noise model) -> table + two object clouds."""
@@ -977,12 +985,16 @@ class Executor:
             if not report.grasp_success:
                 report.reason = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
                 return self._finish(report, sim)
+            T_goal_planned = T_goal
+            axis = tg.T_world_canon[:3, 2] if round_source else None
+            T_held = T_grasp  # the grasp pose that says how the source sits in the hand
+            if cfg.locate_in_hand and cfg.locate_after_lift and round_source:
+                T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, src_cloud, tgt_cloud, report, axis,
+                                                    key="in_hand_lifted")
             dt = cfg.transport_seconds / len(transport)
             sim.track_arm(self.side, q_transport, [dt] * len(transport))
-            T_goal_planned = T_goal
             if cfg.locate_in_hand:
-                axis = tg.T_world_canon[:3, 2] if round_source else None
-                T_goal = self._correct_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, report, axis)
+                T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, src_cloud, tgt_cloud, report, axis)
             # down from above the goal: a straight line, a waypoint every 2 cm at least
             T_palm = sim.link_pose(f"{self.side}_palm")
             n_down = max(n, int(np.ceil(np.linalg.norm(T_goal[:3, 3] - T_palm[:3, 3]) / 0.02)))
