@@ -78,6 +78,19 @@ def look_at_rotation(forward: np.ndarray, up_hint: np.ndarray = np.array([0.0, 0
     return np.stack([x, y, z], axis=1)
 
 
+def perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors orthogonal to the unit vector ``d`` and to each other (``d`` (3,) or each
+    row of ``d`` (N, 3)): ``e1 = d x h`` with ``h`` the x axis (the y axis where ``d`` is near x),
+    ``e2 = d x e1``."""
+    d = np.asarray(d, dtype=np.float64)
+    rows = np.atleast_2d(d)
+    helper = np.where(np.abs(rows[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    e1 = np.cross(rows, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(rows, e1)
+    return (e1, e2) if d.ndim == 2 else (e1[0], e2[0])
+
+
 def remove_twist(R: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """The swing part of rotation ``R`` (swing-twist decomposition): ``R`` without its turn about
     the unit ``axis``. For an object symmetric about ``axis`` that turn is unobservable."""

@@ -30,6 +30,7 @@ import numpy as np
 import trimesh
 
 from vil_app.errors import VilError
+from vil_app.geometry.se3 import perpendicular_basis
 from vil_app.grasping.collision import CollisionConfig, HandCollisionChecker, plane_clearance
 from vil_app.grasping.hand_model import HandGeometry
 from vil_app.grasping.mesh_query import MeshQuery
@@ -85,18 +86,9 @@ class GraspCandidates:
         return self.contacts.mean(axis=1)
 
 
-def _perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors (N, 3) orthogonal to each row of ``d`` and to each other."""
-    helper = np.where(np.abs(d[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    e1 = np.cross(d, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(d, e1)
-    return e1, e2
-
-
 def _tilted(v: np.ndarray, max_angle: float, rng: np.random.Generator) -> np.ndarray:
     """Rotate each unit row of ``v`` by an angle ~ U(0, max_angle) towards a random direction."""
-    e1, e2 = _perpendicular_basis(v)
+    e1, e2 = perpendicular_basis(v)
     ang = rng.uniform(0.0, max_angle, v.shape[0])
     phi = rng.uniform(0.0, 2.0 * np.pi, v.shape[0])
     side = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
@@ -259,7 +251,7 @@ def sample_antipodal_grasps(
         a = np.where(swap[:, None], p2, p1)
         b = np.where(swap[:, None], p1, p2)
         d = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
-        e1, e2 = _perpendicular_basis(d)
+        e1, e2 = perpendicular_basis(d)
         psi = rng.uniform(0.0, 2.0 * np.pi, d.shape[0])
         approach = np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2
         depth = rng.uniform(0.0, 1.0, d.shape[0])

@@ -18,14 +18,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import apply_T, invert_T, make_T, rotation_angle_deg, rotvec_to_matrix
+from vil_app.geometry.se3 import apply_T, invert_T, make_T, perpendicular_basis, rotation_angle_deg, rotvec_to_matrix
 from vil_app.perception.revolution import (
     Profile,
+    RevolutionAxis,
     RevolutionConfig,
     fit_axis,
     floor_height,
     is_revolution,
-    perpendicular,
     register_to_profile,
 )
 from vil_app.perception.scene import TablePlane
@@ -250,26 +250,32 @@ def source_view(points_world: np.ndarray, hand_mask: np.ndarray, table: TablePla
     return V
 
 
-def register_revolution(rest: np.ndarray, view: np.ndarray, start: np.ndarray, table: TablePlane,
-                        cfg: GraspConfig) -> np.ndarray | None:
-    """The source's motion t_g -> t_T where it is a body of revolution (else None): its resting
+def body_of_revolution(rest: np.ndarray, table: TablePlane, cfg: GraspConfig) -> RevolutionAxis | None:
+    """The resting source's axis where it is a body of revolution (a bottle; a mug's handle
+    breaks the symmetry), else None."""
+    if len(rest) < 50:
+        return None
+    axis = fit_axis(rest, table.normal, cfg.revolution)
+    return axis if is_revolution(axis, cfg.revolution) else None
+
+
+def register_revolution(rest: np.ndarray, axis: RevolutionAxis, view: np.ndarray, start: np.ndarray,
+                        table: TablePlane, cfg: GraspConfig) -> np.ndarray | None:
+    """The motion t_g -> t_T of a source that is a body of revolution about ``axis``: its resting
     cloud's profile registered to the view, from ``start`` and from ``start`` moved onto the
     view's centroid, each also upside down; the spin about the axis stays the hand's (a view
-    cannot see it). None also where the view is too small or explains too little.
+    cannot see it). None where the view is too small or explains too little.
 
     On the benchmark's 14 bottle demos (2026-12-18) ICP from the hand's motion was kept in 4
     (the trust test) and slid elsewhere; the profile registration put 9 within 1.5 cm / 10 deg."""
     rc = cfg.revolution
-    if len(rest) < 50 or len(view) < cfg.min_view_points:
-        return None
-    axis = fit_axis(rest, table.normal, rc)
-    if not is_revolution(axis, rc):
+    if len(view) < cfg.min_view_points:
         return None
     floor = floor_height(axis, table.normal, float(table.height(axis.point[None])[0]), rc)
     profile = Profile(rest, axis, rc, floor)
     # the start as it is and upside down (turned half a turn about its axis' middle, which a hand
     # fit 140 deg off needs), each also moved onto the view's centroid
-    flipped = start @ make_T(rotvec_to_matrix(perpendicular(axis.direction) * np.pi), None)
+    flipped = start @ make_T(rotvec_to_matrix(perpendicular_basis(axis.direction)[0] * np.pi), None)
     flipped[:3, 3] += apply_T(start, axis.point[None])[0] - apply_T(flipped, axis.point[None])[0]
     starts = []
     for s in (start, flipped):

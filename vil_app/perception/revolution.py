@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vil_app.geometry.se3 import make_T, rotvec_to_matrix
+from vil_app.geometry.se3 import make_T, perpendicular_basis, rotvec_to_matrix
 
 
 @dataclass(frozen=True)
@@ -66,22 +66,10 @@ class RevolutionAxis:
     inlier_share: float
 
 
-def perpendicular(d: np.ndarray) -> np.ndarray:
-    """A unit vector perpendicular to the unit vector ``d``."""
-    ref = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(d, ref)
-    return u / np.linalg.norm(u)
-
-
-def _perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    u = perpendicular(d)
-    return u, np.cross(d, u)
-
-
 def _slice_circles(P: np.ndarray, d: np.ndarray, n_slices: int, min_points: int = 15):
     """Circle fits (algebraic, Kasa) of the points' projections per slice along ``d``: radial
     residuals per slice, the centres (in the perpendicular basis), the slices' mean heights."""
-    u, v = _perpendicular_basis(d)
+    u, v = perpendicular_basis(d)
     h = P @ d
     xy = np.stack([P @ u, P @ v], 1)
     edges = np.quantile(h, np.linspace(0.0, 1.0, n_slices + 1))
@@ -206,7 +194,7 @@ def register_to_profile(profile: Profile, view: np.ndarray, starts: Sequence[np.
 
     view = np.asarray(view, np.float64)
     sub = view[np.linspace(0, len(view) - 1, min(len(view), cfg.coarse_points)).astype(int)]
-    u, v = _perpendicular_basis(profile.d)
+    u, v = perpendicular_basis(profile.d)
 
     def pose(R0: np.ndarray, t0: np.ndarray, x: np.ndarray) -> np.ndarray:
         return make_T(R0 @ rotvec_to_matrix(u * x[0] + v * x[1]), t0 + x[2:])

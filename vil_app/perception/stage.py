@@ -28,6 +28,7 @@ from vil_app.perception.config import PerceptionConfig
 from vil_app.perception.demonstration import Demonstration
 from vil_app.perception.grasp import (
     _ranges,
+    body_of_revolution,
     centroid_track,
     grasp_poses,
     grasp_timing,
@@ -164,11 +165,14 @@ def perceive(demo: Demo, cfg: PerceptionConfig | None = None, rec: Any = None) -
     # a body of revolution is registered by its profile, on a view segmented afresh: for a placed
     # source in the last frame (it rests from t_T on; the hand has gone farthest), else at t_T
     rest = resting_cloud(src.T_world_obj, src.seen_points, t_g, cfg.grasp.voxel_m)
-    placed = demo.task.kind == "place"
-    t_v = n - 1 if placed else t_T
-    view = source_view(pointmap_world(demo.depth(t_v), K, T_wc), hands[t_v].mask, table, apply_T(motion_track, rest),
-                       cloud(tgt, t_v), placed, cfg.grasp) if len(rest) else rest
-    motion_rev = register_revolution(rest, view, motion_track, table, cfg.grasp)
+    axis = body_of_revolution(rest, table, cfg.grasp)
+    motion_rev = None
+    if axis is not None:
+        placed = demo.task.kind == "place"
+        t_v = n - 1 if placed else t_T
+        view = source_view(pointmap_world(demo.depth(t_v), K, T_wc), hands[t_v].mask, table, apply_T(motion_track, rest),
+                           cloud(tgt, t_v), placed, cfg.grasp)
+        motion_rev = register_revolution(rest, axis, view, motion_track, table, cfg.grasp)
     T_ws, T_wt, T_sp, motion, T_ts = grasp_poses(t_g, t_T, palm, src_tg, src_tT, src.seen_points[t_T], tgt_tT,
                                                  motion_track, cfg.grasp, motion=motion_rev)
     # the source frame through the video (its tracked motion applied to the frame at t_g)

@@ -994,7 +994,7 @@ class Executor:
             dt = cfg.transport_seconds / len(transport)
             sim.track_arm(self.side, q_transport, [dt] * len(transport))
             if cfg.locate_in_hand:
-                T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, src_cloud, tgt_cloud, report, axis)
+                T_goal, _ = self._correct_goal(sim, rng, T_goal, T_held, src_cloud, tgt_cloud, report, axis)
             # down from above the goal: a straight line, a waypoint every 2 cm at least
             T_palm = sim.link_pose(f"{self.side}_palm")
             n_down = max(n, int(np.ceil(np.linalg.norm(T_goal[:3, 3] - T_palm[:3, 3]) / 0.02)))
