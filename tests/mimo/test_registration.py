@@ -103,3 +103,29 @@ def test_upright_evidence_rules_out_an_upside_down_frame(view) -> None:
     assert free.T[2, 2] < 0.0  # the completion wins: upside down
     up = register_starts(starts, ref, wrong, ViewEvidence(partial, camera, plane, upright=True), RegistrationConfig())
     assert up.T[2, 2] > np.cos(np.radians(RegistrationConfig().upright_deg))
+
+
+def test_poses_are_scored_resting_on_the_table() -> None:
+    """An upright bottle of another size than the reference, with only an upside-down start
+    (the canonical frame's height as a flipped descriptor start leaves it): scored as returned,
+    on the table, the sweep's upright pose wins; scored where ICP left them, it did not."""
+    bottle = get_category("bottle")
+    inst = bottle.sample("test", 1)
+    table_z = 0.75
+    T = make_T(Rotation.from_euler("z", 20, degrees=True).as_matrix(), [0.55, -0.1, table_z - inst.mesh.bounds[0, 2]])
+    rng = np.random.default_rng(4)
+    partial = render_partial_cloud(inst.mesh, T, VIEW, DIST, 320, True, rng)
+    centre = T[:3, :3] @ inst.mesh.bounds.mean(axis=0) + T[:3, 3]
+    camera = centre + DIST * VIEW / np.linalg.norm(VIEW)
+    full = apply_T(T, np.asarray(trimesh.sample.sample_surface(inst.mesh, 1500, seed=5)[0]))
+    canon = bottle.canonical().mesh
+    ref = np.asarray(trimesh.sample.sample_surface(canon, 1500, seed=0)[0])
+    T0 = make_T(T[:3, :3], centre - T[:3, :3] @ canon.bounds.mean(axis=0))  # the canonical body centred on it
+    flip = _about_centre(Rotation.from_euler("x", 180, degrees=True).as_matrix(), centre) @ T0
+    starts = TransferResult(flip, 1.0, flip[None], np.array([1.0]), 0, 0.0)
+    plane = np.array([0.0, 0.0, 1.0, -table_z])
+    out = register_starts(starts, ref, full, ViewEvidence(partial, camera, plane), RegistrationConfig())
+    old = register_starts(starts, ref, full, ViewEvidence(partial, camera, plane), RegistrationConfig(score_at_rest=False))
+    assert old.T[2, 2] < -0.99  # scored where ICP left them, the upside-down pose won
+    assert out.T[2, 2] > 0.99
+    assert abs(float(apply_T(out.T, ref)[:, 2].min()) - table_z) < 1e-6

@@ -18,10 +18,11 @@ import numpy as np
 from vil_app.bench import BenchSuite, print_table
 
 CATEGORIES = ("mug", "bowl", "bottle", "container")
-VARIANTS: dict[str, dict[str, float]] = {  # RegistrationConfig overrides
+VARIANTS: dict[str, dict[str, float | bool]] = {  # RegistrationConfig overrides
     "observed + chamfer + free space (default)": {},
     "chamfer + free space": {"observed_weight": 0.0},
     "observed + chamfer": {"free_space_weight": 0.0},
+    "default, scored before resting on the table": {"score_at_rest": False},
 }
 SYMMETRY = {"mug": "none", "bowl": "axis", "bottle": "axis", "container": "half_turn"}
 

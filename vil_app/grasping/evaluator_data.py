@@ -34,6 +34,9 @@ THUMB_PRESHAPES: tuple[float, float] = (0.0, 0.35)
 class EvaluatorDataConfig:
     categories: tuple[str, ...] = ("mug", "bottle", "bowl", "container")
     instances_per_category: int = 60  # train-split instances 0..n-1
+    # per-category exceptions to ``instances_per_category``, e.g. (("bowl", 20),): the targets
+    # (bowls, containers) are never grasped in the tasks and cost as much per instance
+    instances_by_category: tuple[tuple[str, int], ...] = ()
     grasps_per_instance: int = 40
     perturbed_fraction: float = 0.3
     perturb_translation: tuple[float, float] = (0.01, 0.03)  # m
@@ -42,11 +45,34 @@ class EvaluatorDataConfig:
     seed: int = 0
 
 
+def n_instances(cfg: EvaluatorDataConfig, category: str) -> int:
+    """Train-split instances of ``category`` the data covers."""
+    return dict(cfg.instances_by_category).get(category, cfg.instances_per_category)
+
+
+def parse_instances(spec: str) -> tuple[int, tuple[tuple[str, int], ...]]:
+    """``"120"`` or ``"120,bowl=20,container=20"`` -> (default count, per-category counts)."""
+    default, by_cat = None, []
+    for part in (p.strip() for p in spec.split(",") if p.strip()):
+        name, sep, value = part.partition("=")
+        try:
+            if sep:
+                by_cat.append((name.strip(), int(value)))
+            else:
+                default = int(name)
+        except ValueError:
+            raise VilError(f"--instances: {part!r} is neither a count nor category=count") from None
+    if default is None and not by_cat:
+        raise VilError("--instances: give a count, e.g. 60 or 120,bowl=20")
+    return (EvaluatorDataConfig.instances_per_category if default is None else default), tuple(by_cat)
+
+
 def data_key(cfg: EvaluatorDataConfig) -> str:
     """Short hash of everything that changes the labels (not the categories or the instance
-    count: each instance's file depends only on its category, index and the rest)."""
+    counts: each instance's file depends only on its category, index and the rest)."""
     d = to_dict(cfg)
     d.pop("instances_per_category")
+    d.pop("instances_by_category")
     d.pop("categories")
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:10]
 
@@ -96,10 +122,10 @@ def generate_evaluator_data(cfg: EvaluatorDataConfig, workers: int = 1, log: boo
     out = data_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.json", json.dumps(to_dict(cfg), indent=1))
-    for i in range(cfg.instances_per_category):
+    for i in range(max((n_instances(cfg, c) for c in cfg.categories), default=0)):
         for cat in cfg.categories:
             path = out / f"{cat}_{i:04d}.npz"
-            if path.exists():
+            if i >= n_instances(cfg, cat) or path.exists():
                 continue
             t0 = time.perf_counter()
             obj = get_category(cat).sample("train", i)
@@ -136,7 +162,7 @@ def load_evaluator_data(cfg: EvaluatorDataConfig) -> LabelledGrasps:
     d = data_dir(cfg)
     cats, idx, poses, labels, reasons = [], [], [], [], []
     for cat in cfg.categories:
-        for i in range(cfg.instances_per_category):
+        for i in range(n_instances(cfg, cat)):
             p = d / f"{cat}_{i:04d}.npz"
             if not p.exists():
                 continue

@@ -183,6 +183,12 @@ class RegistrationConfig:
     24-75 deg tilted (beyond ``snap_deg``) in 2 of 3 execute trials looked at."""
     upright_deg: float = 30.0
     """With upright evidence: the largest tilt (deg) of a pose's up axis from the plane's normal."""
+    score_at_rest: bool = True
+    """With a support plane: each registered pose is scored as it will be returned, stood on the
+    plane (``rest_on_plane``). ICP from a start turned upside down leaves the reference at the
+    height of the start, half a body length off; scored there, the true pose of an upright
+    bottle (pour_bottle execute trial 1, seed 0) lost to the upside-down one, 0.17 against
+    0.08 once both rested on the table."""
     snap_deg: float = 20.0
     """With a support plane: a registered up axis (z) within this angle of its normal (or of the
     opposite) is turned onto it, and the placed reference is moved along the normal until its
@@ -261,9 +267,15 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         up = np.asarray(evidence.support_plane[:3], np.float64)
         up = up / np.linalg.norm(up)
 
+    plane = None
+    if cfg.score_at_rest and evidence is not None and evidence.support_plane is not None:
+        plane = np.asarray(evidence.support_plane, np.float64)
+
     def refine(starts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         Ts = np.stack([np.asarray(o3d.pipelines.registration.registration_icp(
             src_pc, tgt_pc, cfg.max_distance, T0, est, crit).transformation) for T0 in starts])
+        if plane is not None:
+            Ts = np.stack([rest_on_plane(T, ref, plane, cfg.snap_deg) for T in Ts])
         placed = [ref @ T[:3, :3].T + T[:3, 3] for T in Ts]
         fits = np.array([_chamfer(p, tgt) for p in placed])
         score = fits.copy()

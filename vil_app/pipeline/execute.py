@@ -532,16 +532,17 @@ class Executor:
         return ArmPathChecker(self._arm_spheres, sim.link_pose("platform"), obstacles,
                               lambda pts: table.height_over_table(pts, 0.0))
 
-    def _score(self, latent: Any, T_world_hand: np.ndarray) -> np.ndarray:
-        """Evaluator success probabilities (NaN without an evaluator)."""
+    def _score(self, latent: Any, cloud: np.ndarray, T_world_hand: np.ndarray) -> np.ndarray:
+        """Evaluator success probabilities on the source's ``cloud`` (encoded as ``latent``;
+        NaN without an evaluator)."""
         if self.evaluator is None:
             return np.full(len(T_world_hand), np.nan)
-        return np.asarray(self.evaluator.predict(self.source_field, latent, T_world_hand), dtype=np.float64)
+        return np.asarray(self.evaluator.predict(self.source_field, latent, T_world_hand, cloud), dtype=np.float64)
 
-    def _refine(self, latent: Any, T: np.ndarray) -> tuple[np.ndarray, float]:
+    def _refine(self, latent: Any, cloud: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, float]:
         """Gradient ascent on the evaluator from ``T`` (paper: when p < xi, lr 1e-3)."""
         assert self.evaluator is not None
-        r = self.evaluator.refine(T, self.source_field, latent, lr=self.cfg.refine_lr, xi=self.cfg.xi,
+        r = self.evaluator.refine(T, self.source_field, latent, cloud, lr=self.cfg.refine_lr, xi=self.cfg.xi,
                                   max_iters=self.cfg.refine_steps)
         return r.T, r.p_final
 
@@ -664,13 +665,13 @@ class Executor:
                                                                radii=0.004))
         lap("feasibility")
         lat_src = self.source_field.encode(src_cloud)
-        p = self._score(lat_src, T_cands)
+        p = self._score(lat_src, src_cloud, T_cands)
         if self.evaluator is not None:
             report.metrics["p_before_refine"] = float(np.max(p))
             T_cands = T_cands.copy()
             for k in np.argsort(-p)[: cfg.refine_top]:
                 if p[k] < cfg.xi:
-                    T_cands[k], p[k] = self._refine(lat_src, T_cands[k])
+                    T_cands[k], p[k] = self._refine(lat_src, src_cloud, T_cands[k])
             order = np.lexsort((-p, ~feasible))
         else:
             order = np.lexsort((losses, ~feasible))
