@@ -115,8 +115,13 @@ def test_train_predict_save_load(toy, tmp_path: Path) -> None:  # type: ignore[n
     assert res.metrics["n_holdout"] == int(holdout.sum())
     # With a validation split the epoch is picked on it, never on the held-out grasps.
     val = np.arange(len(labels)) % 5 == 1
-    res_v = train_on_features(feats, labels, holdout, hand.keypoints, cfg, val=val, geometry=geo)
+    groups = np.where(np.arange(len(labels)) % 2 == 0, "even", "odd")
+    res_v = train_on_features(feats, labels, holdout, hand.keypoints, cfg, val=val, geometry=geo, groups=groups)
     assert res_v.metrics["n_val"] == int(val.sum())
+    p_v = res_v.evaluator.predict(field, lat, poses[holdout], pts)
+    for g in ("even", "odd"):  # the held-out AUC of each group is that of its own grasps
+        m = groups[holdout] == g
+        assert res_v.metrics[f"holdout_auc_{g}"] == pytest.approx(roc_auc(p_v[m], labels[holdout][m]), abs=1e-6)
     assert res_v.metrics["n_train"] == len(labels) - int(val.sum()) - int(holdout.sum())
     assert res_v.metrics["holdout_auc"] > 0.8
     ev = res.evaluator

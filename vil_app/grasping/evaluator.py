@@ -314,11 +314,13 @@ def train_on_features(
     cfg: EvaluatorTrainConfig = EvaluatorTrainConfig(), log: bool = False,
     val: np.ndarray | None = None,
     geometry: np.ndarray | None = None,
+    groups: np.ndarray | None = None,
 ) -> EvaluatorTraining:
     """BCE training on precomputed features (N, K, D) and, where ``cfg.net.geometry``, geometry
     features (N, 4K + 3) (``geometry_features``). ``holdout`` (bool mask) is only evaluated
     at the end; ``val`` (bool mask, disjoint) picks the epoch with the best validation AUC
-    (without it the last epoch is kept). The rest is trained on."""
+    (without it the last epoch is kept). The rest is trained on. ``groups`` (a label per grasp,
+    e.g. its category) adds a held-out AUC per group."""
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     labels = np.asarray(labels, dtype=bool)
@@ -386,6 +388,11 @@ def train_on_features(
         "n_holdout": len(te),
         "train_seconds": time.perf_counter() - t0,
     }
+    if groups is not None:
+        g_te = np.asarray(groups)[te]
+        for g in dict.fromkeys(g_te.tolist()):
+            m = g_te == g
+            metrics[f"holdout_auc_{g}"] = roc_auc(p_te[m], labels[te][m])
     meta = {"metrics": metrics, "config": to_dict(cfg)}
     return EvaluatorTraining(GraspEvaluator(net, keypoints, meta), metrics, history)
 
@@ -478,7 +485,7 @@ def train_evaluator(
     holdout = data.indices % train_cfg.holdout_every == 0
     val = (data.indices % train_cfg.holdout_every == 1) if train_cfg.validate else None
     result = train_on_features(feats, data.labels, holdout, keypoints, train_cfg, log=log, val=val,
-                               geometry=geometry)
+                               geometry=geometry, groups=data.categories)
     n_by_cat = {c: int((data.categories == c).sum()) for c in data_cfg.categories}
     held = {c: int((holdout & (data.categories == c)).sum()) for c in data_cfg.categories}
     variants = sorted({getattr(f, "variant", "") for f in fields.values()})
