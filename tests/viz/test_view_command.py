@@ -157,6 +157,8 @@ def test_web_viewer_renders_recording_in_chromium(tmp_path: Path) -> None:
                 url = line.strip()
         assert url == web_viewer_url("127.0.0.1", web_port, grpc_port), url
 
+        from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
         with sync_playwright() as p:
             browser = p.chromium.launch(
                 executable_path=str(CHROMIUM), args=CHROMIUM_FLAGS, headless=True
@@ -168,7 +170,10 @@ def test_web_viewer_renders_recording_in_chromium(tmp_path: Path) -> None:
                 deadline = time.monotonic() + 120
                 while time.monotonic() < deadline:
                     time.sleep(2.0)
-                    shot = page.screenshot()
+                    try:  # Chromium 156 holds screenshots while the viewer's wasm starts (~40 s on 2 cores)
+                        shot = page.screenshot(timeout=15_000)
+                    except PlaywrightTimeout:
+                        continue
                     frac = _magenta_fraction(shot)
                     if shot == prev and frac > 0.0:
                         break  # two identical screenshots with content: the viewer has settled
@@ -176,8 +181,9 @@ def test_web_viewer_renders_recording_in_chromium(tmp_path: Path) -> None:
                 (tmp_path / "viewer.png").write_bytes(shot)
             finally:
                 browser.close()
-        # The magenta box (3D view) and its rgb image cover a good part of the window.
-        assert frac > 0.03, (
+        # The magenta rgb image covers about 1.1 % of the 1280x800 window and the box in the 3D view
+        # about 0.9 % (the rest of the box is hidden by the depth points); before loading: 0 %.
+        assert frac > 0.015, (
             f"recording not visible in the web viewer (magenta {frac:.3%}); see {tmp_path}/viewer.png"
         )
     finally:
