@@ -262,19 +262,15 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
     est = o3d.pipelines.registration.TransformationEstimationPointToPoint()
     crit = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=cfg.iters)
     c = None if evidence is None or evidence.camera_centre is None else np.asarray(evidence.camera_centre, np.float64)
+    plane = None if evidence is None or evidence.support_plane is None else np.asarray(evidence.support_plane, np.float64)
     up = None
-    if evidence is not None and evidence.upright and evidence.support_plane is not None:
-        up = np.asarray(evidence.support_plane[:3], np.float64)
-        up = up / np.linalg.norm(up)
-
-    plane = None
-    if cfg.score_at_rest and evidence is not None and evidence.support_plane is not None:
-        plane = np.asarray(evidence.support_plane, np.float64)
+    if plane is not None and evidence is not None and evidence.upright:
+        up = plane[:3] / np.linalg.norm(plane[:3])
 
     def refine(starts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         Ts = np.stack([np.asarray(o3d.pipelines.registration.registration_icp(
             src_pc, tgt_pc, cfg.max_distance, T0, est, crit).transformation) for T0 in starts])
-        if plane is not None:
+        if plane is not None and cfg.score_at_rest:
             Ts = np.stack([rest_on_plane(T, ref, plane, cfg.snap_deg) for T in Ts])
         placed = [ref @ T[:3, :3].T + T[:3, 3] for T in Ts]
         fits = np.array([_chamfer(p, tgt) for p in placed])
@@ -302,8 +298,8 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         bases = np.argsort(score)[: cfg.azimuth_bases]
         base_T = [Ts[b] for b in bases]
         base_loss = list(losses[bases])
-        if cfg.upright_sweep and evidence is not None and evidence.support_plane is not None:
-            n = np.asarray(evidence.support_plane[:3], np.float64)
+        if cfg.upright_sweep and plane is not None:
+            n = plane[:3]
             flip_about_centre = C @ make_T(Rotation.from_euler("x", np.pi).as_matrix()) @ Ci
             for b in bases:
                 T0 = Ts[b] @ flip_about_centre if up is not None and Ts[b][:3, 2] @ n < 0 else Ts[b]
@@ -317,8 +313,8 @@ def register_starts(result: TransferResult, ref_points: np.ndarray, target_point
         score = -Ts[:, :3, 2] @ up
     best = int(np.argmin(score))
     T_best = Ts[best]
-    if evidence is not None and evidence.support_plane is not None:
-        T_best = rest_on_plane(T_best, ref, np.asarray(evidence.support_plane, np.float64), cfg.snap_deg)
+    if plane is not None and not cfg.score_at_rest:  # with score_at_rest every pose rests already
+        T_best = rest_on_plane(T_best, ref, plane, cfg.snap_deg)
     return TransferResult(T_best, float(losses[best]), Ts, losses, result.iters,
                           result.seconds + time.perf_counter() - t0, float(fits[best]))
 
