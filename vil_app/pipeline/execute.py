@@ -11,13 +11,12 @@ closing, task motion, release -> grasp and rearrangement checks.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import trimesh
@@ -28,12 +27,15 @@ from vil_app.geometry.se3 import invert_T, make_T, remove_twist, rotation_angle_
 from vil_app.io import atomic_write_text
 from vil_app.motion.approach import ApproachConfig
 from vil_app.motion.arm_collision import ArmCheckConfig
-from vil_app.motion.ik import IKConfig
 from vil_app.perception.single_view import HeldObjectConfig, locate_held_object
-from vil_app.pipeline.target_completion import TargetCompletionConfig, complete_target
+from vil_app.pipeline.target_completion import TargetCompletion, TargetCompletionConfig, complete_target
 from vil_app.rendering.noise import DepthNoise, apply_depth_noise
-from vil_app.sim.grasp_trial import GraspCheckConfig, MeshGraspChecker
+from vil_app.sim.grasp_trial import GraspCheckConfig
 from vil_app.sim.rearrange import retreat_pose
+
+if TYPE_CHECKING:
+    from vil_app.perception.scene import TablePlane
+    from vil_app.pipeline.grasp_planning import GoalOptions, TrialPlan
 
 
 @dataclass(frozen=True)
@@ -252,6 +254,72 @@ class ExecuteReport:
         }
 
 
+@dataclass(frozen=True, eq=False)
+class Seen:
+    """What the head camera gave: the table and the two objects' partial clouds (world), roles
+    assigned."""
+
+    table: TablePlane
+    T_wc: np.ndarray
+    source: np.ndarray
+    target: np.ndarray
+
+    @property
+    def table_plane(self) -> np.ndarray:
+        """(4,) normal and offset."""
+        return np.append(self.table.normal, self.table.offset)
+
+
+@dataclass(frozen=True, eq=False)
+class Completed:
+    """The source reconstructed (its mesh and points sampled on it) and the target completed."""
+
+    source_mesh: trimesh.Trimesh
+    source: np.ndarray
+    target: TargetCompletion
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """The trial's grasp candidates on the observed source (world), best first in ``order``."""
+
+    T_world_canon: np.ndarray
+    """The source's canonical frame as transferred."""
+    T: np.ndarray
+    """(N, 4, 4) hand poses (backed off where needed, refined where scored below xi)."""
+    turned_by: np.ndarray
+    """(N, 4, 4) the world turn about a round source's axis applied to each (identity: none)."""
+    round_source: bool
+    losses: np.ndarray
+    feasible: np.ndarray
+    p: np.ndarray
+    """Evaluator success probabilities (NaN without an evaluator)."""
+    order: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Executed:
+    """After the motion: the hand goal as corrected in the hand, the source's pose before the
+    grasp, and its pose in the palm right after the lift."""
+
+    T_goal: np.ndarray
+    T_obj_start: np.ndarray
+    T_palm_obj_lifted: np.ndarray
+
+
+class _Laps:
+    """Wall time of each stage since the previous lap (s)."""
+
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+        self.t0 = time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = round(now - self.t0, 3)
+        self.t0 = now
+
+
 class _EpisodeLogger:
     """Logs the robot's links, the objects and the palm on ``sim_time`` every few physics steps."""
 
@@ -304,17 +372,6 @@ def _pour_diagnostics(sim: Any, side: str, src: Any, T_goal_planned: np.ndarray,
         d = invert_T(T_ref) @ invert_T(T_palm) @ T_src
         out[f"in_hand_change_since_{name}_m"] = float(np.linalg.norm(d[:3, 3]))
         out[f"in_hand_change_since_{name}_deg"] = float(rotation_angle_deg(np.eye(3), d[:3, :3]))
-    return out
-
-
-def _line(T_a: np.ndarray, T_b: np.ndarray, n: int) -> list[np.ndarray]:
-    """``n`` poses from ``T_a`` (excluded) to ``T_b`` on the straight line between their origins,
-    with ``T_b``'s rotation (here both have the same one)."""
-    out = []
-    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
-        T = T_b.copy()
-        T[:3, 3] = (1.0 - s) * T_a[:3, 3] + s * T_b[:3, 3]
-        out.append(T)
     return out
 
 
@@ -555,35 +612,69 @@ class Executor:
             return self._run_trial(index)
 
     def _run_trial(self, index: int) -> TrialReport:
-        from vil_app.grasping.inference import (
-            TransferConfig,
-            plan_placement,
-            transfer_grasps,
-            transfer_object_frame,
-        )
-        from vil_app.mimo.transfer import RegistrationConfig, ViewEvidence
-        from vil_app.motion.vmp import ViaPoint
-        from vil_app.pipeline.trial_scene import make_trial_scene, trial_instances
-        from vil_app.sim.rearrange import check_place, check_pour
-        from vil_app.sim.robot_sim import ReconfigurationError, RobotSceneConfig, RobotSim
+        """The stages in order; each returns what the next needs, a failed one ends the trial
+        with its reason. The random stream is drawn in a fixed order (same seed, same trial)."""
+        from vil_app.pipeline.grasp_planning import GraspPlanner
+        from vil_app.pipeline.trial_scene import trial_instances
 
         cfg, skill = self.cfg, self.skill
         rng = np.random.default_rng([cfg.seed, index])
-        timings: dict[str, float] = {}
-        t0 = time.perf_counter()
-
-        def lap(name: str) -> None:
-            nonlocal t0
-            now = time.perf_counter()
-            timings[name] = round(now - t0, 3)
-            t0 = now
-
+        lap = _Laps()
         if self.demo_scene is not None:
             src, tgt = self.demo_scene.source, self.demo_scene.target
         else:
             src, tgt = trial_instances(skill.source_category, skill.target_category, cfg.split,
                                        1000 * cfg.seed + index, self.objects)
-        report = TrialReport(index, src.name, tgt.name, timings=timings)
+        report = TrialReport(index, src.name, tgt.name, timings=lap.timings)
+        sim = self._load_scene(src, tgt, rng, report)
+        if report.reason:
+            return self._finish(report, sim)
+        lap("scene")
+        try:
+            seen = self._perceive(sim, rng)
+        except VilError as e:
+            return self._fail(report, sim, "segmentation_failed", e)
+        lap("perception")
+        try:
+            done = self._complete(seen, index, report)
+        except VilError as e:  # a field that finds nothing in the view: this trial fails, the run goes on
+            return self._fail(report, sim, "reconstruction_failed", e)
+        lap("reconstruction")
+        tcfg = self._transfer_config(rng)
+        cands = self._grasp_candidates(sim, seen, done, tcfg, rng, index, report, lap)
+        goals = self._goal_options(seen, done, cands, tcfg, index)
+        lap("placement")
+        planner = GraspPlanner(cfg, skill, sim, self.hand, self.T_palm_hand,
+                               lambda points: self._arm_checker(sim, points, seen.table), self.rec, index, report)
+        plan = planner.plan(seen, done, cands, goals)
+        lap("motion_planning")
+        if plan is None:
+            report.reason = "unreachable"
+            return self._finish(report, sim)
+        try:
+            done_motion = self._execute_plan(sim, rng, plan, done, cands, report)
+        except VilError as e:
+            return self._fail(report, sim, "unreachable", e)
+        if done_motion is None:
+            return self._finish(report, sim)
+        lap("execution")
+        self._evaluate(sim, src, tgt, plan, done_motion, report)
+        lap("checks")
+        return self._finish(report, sim)
+
+    def _fail(self, report: TrialReport, sim: Any, reason: str, error: Exception) -> TrialReport:
+        report.reason = reason
+        report.metrics["error"] = str(error)
+        return self._finish(report, sim)
+
+    def _load_scene(self, src: Any, tgt: Any, rng: np.random.Generator, report: TrialReport) -> Any:
+        """The robot at the table with the two objects placed, settled, the head turned to the
+        table. A source dropped in a random orientation must come to rest on the table (at most
+        ``scene_attempts`` drops); otherwise ``report.reason`` is set."""
+        from vil_app.pipeline.trial_scene import make_trial_scene
+        from vil_app.sim.robot_sim import RobotSceneConfig, RobotSim
+
+        cfg = self.cfg
         for attempt in range(1, cfg.scene_attempts + 1):
             scene = self.demo_scene if self.demo_scene is not None else make_trial_scene(src, tgt, cfg.pose, rng)
             sim = RobotSim(RobotSceneConfig(seed=int(rng.integers(1 << 31)), keyframe=cfg.keyframe))
@@ -602,59 +693,67 @@ class Executor:
         report.metrics["scene_attempts"] = attempt
         if not report.metrics.get("settled", True):  # no drop came to rest on the table: no scene to act in
             report.reason = "source_not_at_rest"
-            return self._finish(report, sim)
-        logger = None
+            return sim
         if self.rec is not None:
-            logger = _EpisodeLogger(self.rec, sim, cfg.record_every_steps, self.t_offset, self.side)
-            sim.step_callbacks.append(logger)
+            sim.step_callbacks.append(_EpisodeLogger(self.rec, sim, cfg.record_every_steps, self.t_offset, self.side))
         sim.look_at(np.array([0.6, -0.08, sim.table_top]))
         sim.settle(0.5)
-        lap("scene")
+        return sim
 
-        try:
-            obs, _, T_wc = self._observe(sim, rng)
-        except VilError as e:
-            report.reason = "segmentation_failed"
-            report.metrics["error"] = str(e)
-            return self._finish(report, sim)
-        src_partial, tgt_partial = self._assign_roles(obs.clouds)
-        lap("perception")
+    def _perceive(self, sim: Any, rng: np.random.Generator) -> Seen:
+        """The head camera's view segmented, the clouds given their roles."""
+        obs, _, T_wc = self._observe(sim, rng)
+        source, target = self._assign_roles(obs.clouds)
+        return Seen(obs.table, T_wc, source, target)
 
-        try:
-            src_mesh = self.source_field.reconstruct(src_partial)
-            src_cloud = np.asarray(trimesh.sample.sample_surface(src_mesh, cfg.completion_points, seed=index)[0])
-            tgt_done = complete_target(self.target_field, skill.placement.target_cloud, tgt_partial,
-                                       obs.table.normal, obs.table.offset, cfg.completion_points, index + 1,
-                                       cfg.target_completion)
-            tgt_cloud = tgt_done.points
-            report.metrics["target_completion"] = tgt_done.method
-        except VilError as e:  # a field that finds nothing in the view: this trial fails, the run goes on
-            report.reason = "reconstruction_failed"
-            report.metrics["error"] = str(e)
-            return self._finish(report, sim)
-        lap("reconstruction")
+    def _complete(self, seen: Seen, index: int, report: TrialReport) -> Completed:
+        """The source reconstructed by MIMO, the target completed (MIMO or the fitted canonical
+        shape, ``target_completion``), each sampled to ``completion_points``."""
+        cfg = self.cfg
+        mesh = self.source_field.reconstruct(seen.source)
+        cloud = np.asarray(trimesh.sample.sample_surface(mesh, cfg.completion_points, seed=index)[0])
+        target = complete_target(self.target_field, self.skill.placement.target_cloud, seen.target,
+                                 seen.table.normal, seen.table.offset, cfg.completion_points, index + 1,
+                                 cfg.target_completion)
+        report.metrics["target_completion"] = target.method
         if self.rec is not None:
             from vil_app.viz.core import log_points
 
-            log_points(self.rec, "execute/world/observed/source", src_partial, (230, 120, 60), static=False)
-            log_points(self.rec, "execute/world/observed/target", tgt_partial, (60, 140, 230), static=False)
-            log_points(self.rec, "mimo/reconstruction/source", src_cloud, (230, 160, 120))
-            log_points(self.rec, "mimo/reconstruction/target", tgt_cloud, (120, 170, 230))
+            log_points(self.rec, "execute/world/observed/source", seen.source, (230, 120, 60), static=False)
+            log_points(self.rec, "execute/world/observed/target", seen.target, (60, 140, 230), static=False)
+            log_points(self.rec, "mimo/reconstruction/source", cloud, (230, 160, 120))
+            log_points(self.rec, "mimo/reconstruction/target", target.points, (120, 170, 230))
+        return Completed(mesh, cloud, target)
 
-        tcfg = TransferConfig(object_starts=cfg.object_transfer_starts, object_iters=cfg.object_transfer_iters,
+    def _transfer_config(self, rng: np.random.Generator) -> Any:
+        from vil_app.grasping.inference import TransferConfig
+        from vil_app.mimo.transfer import RegistrationConfig
+
+        cfg = self.cfg
+        return TransferConfig(object_starts=cfg.object_transfer_starts, object_iters=cfg.object_transfer_iters,
                               grasp_iters=cfg.grasp_transfer_iters, placement_iters=cfg.placement_transfer_iters,
                               seed=int(rng.integers(1 << 31)),
                               registration=RegistrationConfig(enabled=cfg.register_frames))
+
+    def _grasp_candidates(self, sim: Any, seen: Seen, done: Completed, tcfg: Any, rng: np.random.Generator,
+                          index: int, report: TrialReport, lap: _Laps) -> Candidates:
+        """Grasps sampled from the skill, transferred to the source (and turned about a round
+        source's axis), checked for feasibility against the reconstruction and the table,
+        scored by the evaluator and refined where p < xi, and ordered: feasible first, then by
+        the evaluator's p (without an evaluator: by descriptor loss)."""
+        from vil_app.grasping.inference import transfer_grasps
+        from vil_app.mimo.transfer import ViewEvidence
+
+        cfg, skill = self.cfg, self.skill
         G = skill.candidate_grasps(cfg.grasp_samples, cfg.skill_grasps, rng)
-        table_plane = np.append(obs.table.normal, obs.table.offset)
-        src_view = ViewEvidence(src_partial, T_wc[:3, 3], table_plane)
-        tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, src_cloud, tcfg,
-                             src_view)
+        view = ViewEvidence(seen.source, seen.T_wc[:3, 3], seen.table_plane)
+        tg = transfer_grasps(self.source_field, skill.canonical_cloud, G, skill.hand_query_points, done.source, tcfg,
+                             view)
         lap("grasp_transfer")
-        T_cands, base, turned_by, round_source = self._turned_grasps(sim, tg, src_cloud, index)
+        T_cands, base, turned_by, round_source = self._turned_grasps(sim, tg, done.source, index)
         losses = tg.losses[base]
         report.metrics["grasp_candidates"] = len(T_cands)
-        T_cands, feasible = self._feasible(src_mesh, T_cands, obs.table)
+        T_cands, feasible = self._feasible(done.source_mesh, T_cands, seen.table)
         report.metrics["feasible_grasps"] = int(feasible.sum())
         if self.rec is not None:
             from vil_app.viz.rgbd import log_axes
@@ -664,14 +763,14 @@ class Executor:
             self.rec.log("grasping/infeasible", _rr().Points3D(T_cands[~feasible, :3, 3], colors=[[220, 60, 60]],
                                                                radii=0.004))
         lap("feasibility")
-        lat_src = self.source_field.encode(src_cloud)
-        p = self._score(lat_src, src_cloud, T_cands)
+        lat_src = self.source_field.encode(done.source)
+        p = self._score(lat_src, done.source, T_cands)
         if self.evaluator is not None:
             report.metrics["p_before_refine"] = float(np.max(p))
             T_cands = T_cands.copy()
             for k in np.argsort(-p)[: cfg.refine_top]:
                 if p[k] < cfg.xi:
-                    T_cands[k], p[k] = self._refine(lat_src, src_cloud, T_cands[k])
+                    T_cands[k], p[k] = self._refine(lat_src, done.source, T_cands[k])
             order = np.lexsort((-p, ~feasible))
         else:
             order = np.lexsort((losses, ~feasible))
@@ -680,350 +779,130 @@ class Executor:
             from vil_app.viz.rgbd import log_frames
 
             log_frames(self.rec, "grasping/candidates", T_cands)
+        return Candidates(tg.T_world_canon, T_cands, turned_by, round_source, losses, feasible, p, order)
 
-        # Approach paths: the primitive to the hover pose where free, else over the objects
-        from vil_app.grasping.collision import hand_spheres
-        from vil_app.motion.approach import HandPathChecker, approach_paths, densify, hover_pose
-        from vil_app.motion.transport import TransportClearance
+    def _goal_options(self, seen: Seen, done: Completed, cands: Candidates, tcfg: Any, index: int) -> GoalOptions:
+        """The source's goal by relational transfer to the target, and its variants: turns about
+        the target's axis where the target is symmetric under them (a bowl: any yaw; a box:
+        180 deg), about a round source's axis where it stands near upright at the goal, and
+        (pouring) raised."""
+        from vil_app.grasping.inference import plan_placement, symmetric_yaws, transfer_object_frame, turn_about_axis
+        from vil_app.mimo.transfer import ViewEvidence
+        from vil_app.pipeline.grasp_planning import GoalOptions
 
-        off, inv_off = self.T_palm_hand, invert_T(self.T_palm_hand)
-        T_now = sim.link_pose(f"{self.side}_palm")
-        gp = float(np.clip(skill.grasp_phase, 0.05, 0.95))
-        vmp = skill.primitive
-        centres, radii, _ = hand_spheres(self.hand)
-        # the reconstructions and what the camera saw (a reconstruction can come out lower than
-        # the object: the palm then met the top of a bottle on a path that looked free)
-        scene_points = np.vstack([src_cloud, tgt_cloud, src_partial, tgt_partial])
-        obstacles = HandPathChecker(centres, radii, scene_points, cfg.approach)
-        arm_scene = self._arm_checker(sim, scene_points, obs.table)
-        # carrying the source, the arm must clear the target (the source moves with the hand)
-        arm_transport = self._arm_checker(sim, np.vstack([tgt_cloud, tgt_partial]), obs.table)
-        xs_a = np.linspace(1.0, gp, cfg.approach_waypoints + 1)[1:]
-        if tgt_done.T_world_canon is None:
-            T_world_tgt = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt_cloud, tcfg,
-                                                ViewEvidence(tgt_partial, T_wc[:3, 3], table_plane, upright=True)).T
+        cfg, skill, tgt = self.cfg, self.skill, done.target
+        if tgt.T_world_canon is None:
+            T_world_tgt = transfer_object_frame(self.target_field, skill.placement.target_cloud, tgt.points, tcfg,
+                                                ViewEvidence(seen.target, seen.T_wc[:3, 3], seen.table_plane,
+                                                             upright=True)).T
         else:
-            T_world_tgt = tgt_done.T_world_canon
+            T_world_tgt = tgt.T_world_canon
         if self.rec is not None:
             from vil_app.viz.rgbd import log_axes
 
             # the target's frame, and whether MIMO or the fitted canonical shape completed it
             log_axes(self.rec, "grasping/target_frame", T_world_tgt, 0.1)
             self.rec.log("grasping/target_completion", _rr().TextLog(
-                f"target completed by {tgt_done.method} (seen points {tgt_done.unexplained_m * 100:.1f} cm "
-                "from the MIMO surface on average)" if np.isfinite(tgt_done.unexplained_m)
-                else f"target completed by {tgt_done.method} (MIMO found no surface)"))
-        plan = plan_placement(self.source_field, self.target_field, skill.placement, src_cloud, tgt_cloud,
-                              tg.T_world_canon, T_world_tgt, tcfg)
-        # an unreachable goal is turned about the target's axis where the target is symmetric
-        # under that turn (a bowl: any yaw; a box: 180 deg)
-        from vil_app.grasping.inference import symmetric_yaws, turn_about_axis
-
-        yaws = [0.0] + symmetric_yaws(tgt_cloud, T_world_tgt, cfg.goal_yaws_deg, seed=index)
+                f"target completed by {tgt.method} (seen points {tgt.unexplained_m * 100:.1f} cm "
+                "from the MIMO surface on average)" if np.isfinite(tgt.unexplained_m)
+                else f"target completed by {tgt.method} (MIMO found no surface)"))
+        plan = plan_placement(self.source_field, self.target_field, skill.placement, done.source, tgt.points,
+                              cands.T_world_canon, T_world_tgt, tcfg)
+        yaws = [0.0] + symmetric_yaws(tgt.points, T_world_tgt, cfg.goal_yaws_deg, seed=index)
         turns = [(yaw, turn_about_axis(T_world_tgt, yaw) @ plan.T_move) for yaw in yaws]
         src_yaws = [0.0]
-        if round_source:
-            axis_at_goal = plan.T_move[:3, :3] @ tg.T_world_canon[:3, 2]
+        if cands.round_source:
+            axis_at_goal = plan.T_move[:3, :3] @ cands.T_world_canon[:3, 2]
             if abs(axis_at_goal[2]) >= np.cos(np.radians(cfg.goal_source_max_tilt_deg)):
                 src_yaws += list(cfg.goal_source_yaws_deg)
-        lap("placement")
-
-        n = cfg.straight_line_steps
-        xs_t = np.linspace(gp, 0.0, cfg.vmp_waypoints + 1)[1:]
-        tgt_points = np.vstack([tgt_cloud, tgt_partial])
-
-        goal_attempts = [0]
         raises = cfg.pour_raises_m if skill.kind == "pour" else (0.0,)
-        # (target turn, source turn, the world motion of the source to the goal, raise)
-        goal_options = [(yaw, a, turn_about_axis(M @ tg.T_world_canon, a) @ M, dz)
-                        for yaw, M in turns for a in src_yaws for dz in raises]
-        raise_rank = [raises.index(option[3]) for option in goal_options]
+        options = [(yaw, a, turn_about_axis(M @ cands.T_world_canon, a) @ M, dz)
+                   for yaw, M in turns for a in src_yaws for dz in raises]
+        return GoalOptions(T_world_tgt, options, [raises.index(o[3]) for o in options])
 
-        def spend_goal_attempt() -> bool:
-            """Counts one goal attempt; False (nothing counted) once the trial's budget is spent."""
-            if goal_attempts[0] >= cfg.max_goal_attempts:
-                return False
-            goal_attempts[0] += 1
-            return True
+    def _execute_plan(self, sim: Any, rng: np.random.Generator, plan: TrialPlan, done: Completed,
+                      cands: Candidates, report: TrialReport) -> Executed | None:
+        """Approach, close, lift (the grasp check: lifted and not slipping), transport with the
+        held source located in the hand and the goal corrected, down to the goal. None (with
+        ``report.reason``) where the grasp failed; a VilError where the arm could not follow."""
+        from vil_app.pipeline.grasp_planning import line_poses
 
-        def goal_pose(j: int, T: np.ndarray, U: np.ndarray) -> np.ndarray:
-            _, _, M, dz = goal_options[j]
-            return make_T(t=[0.0, 0.0, dz]) @ M @ invert_T(U) @ T
-
-        shoulder = sim.link_pose(f"{self.side}_shoulder_1")[:3, 3]
-
-        def first_reachable_goal(T: np.ndarray, U: np.ndarray) -> list[int] | None:
-            """The goal options of grasp ``T`` (turned by ``U``), unraised first and nearest the
-            shoulder first at each height, from the first with an IK solution at all on; tried
-            before the grasp is checked and its approach planned: in a place_bottle trial that
-            took 131 s, 95 candidates went through both and then had no goal in reach. (In two
-            pour_bottle trials the goals out of reach were 0.75-0.87 m from the shoulder, the
-            reachable ones 0.59-0.81 m.)"""
-            goals = [goal_pose(j, T, U) for j in range(len(goal_options))]
-            dist = [np.linalg.norm(G[:3, 3] - shoulder) for G in goals]
-            # a raised pour only where no turn at the demonstrated height is in reach: sorted by
-            # distance alone, every goal of 6 pour_mug trials was the highest (nearest the
-            # shoulder), and 3 of them poured outside the rim or not at all
-            order = [int(j) for j in np.lexsort((dist, raise_rank))]
-            for i, j in enumerate(order):
-                if not spend_goal_attempt():
-                    return None
-                try:
-                    sim.plan_hand_poses(self.side, [goals[j]], ik_cfg=reach_ik)
-                    return order[i:]
-                except VilError:
-                    counts["goal_ik_failed"] += 1
-            return None
-
-        def plan_transport(T: np.ndarray, U: np.ndarray, q_lifted: np.ndarray, options: list[int]) -> tuple | None:
-            """The transport of grasp ``T`` (turned by ``U`` about a symmetric source's axis): the
-            primitive from the lift to above the goal (where the robot looks at the source in its
-            hand), for the first reachable of the goal ``options`` (turns of the goal and, pouring,
-            heights). The goal pose alone is checked first: of 86 blocked transports in one
-            pour_mug trial, 81 were blocked at the goal, and a whole transport costs 15 IK
-            solutions."""
-            T_lift = make_T(t=[0.0, 0.0, cfg.lift_height]) @ T
-            # the carried source crosses the target's rim above it, and enters from above
-            clear = TransportClearance(T, src_cloud, tgt_points, cfg.transport_clearance, cfg.transport_margin)
-            for j in options:
-                if not spend_goal_attempt():
-                    return None
-                yaw, src_yaw, _, dz = goal_options[j]
-                T_goal = goal_pose(j, T, U)
-                try:
-                    q_goal = sim.plan_hand_poses(self.side, [T_goal], ik_cfg=reach_ik, q_start=q_lifted)
-                except VilError:
-                    counts["goal_ik_failed"] += 1
-                    continue
-                if arm_transport.first_collision(q_goal) >= 0:
-                    counts["arm_collision_at_goal"] += 1
-                    continue
-                T_above = clear.raised(make_T(t=[0.0, 0.0, cfg.check_height]) @ T_goal)
-                vmp_t = vmp.adapt(goal=T_above @ inv_off, via_points=[ViaPoint(gp, T_lift @ inv_off)])
-                spacing = cfg.approach.waypoint_spacing
-                poses = densify(T_lift, [P @ off for P in vmp_t.rollout(xs_t)], spacing)
-                poses = densify(T_lift, [clear.raised(P) for P in poses], spacing)
-                try:
-                    # a jump between IK branches spins a joint through up to 2 pi on the way
-                    # (traced: Elb2 turned 5.7 rad in one step, the bottle was flung 1 m)
-                    q = sim.plan_hand_poses(self.side, poses, q_start=q_lifted, max_joint_step=cfg.max_joint_step)
-                    q_goal = sim.plan_hand_poses(self.side, [T_goal], q_start=q[-1], max_joint_step=cfg.max_joint_step)
-                except ReconfigurationError:
-                    counts["transport_reconfiguration"] += 1
-                    continue
-                except VilError:
-                    counts["goal_ik_failed"] += 1
-                    continue
-                if arm_transport.first_collision(np.vstack([q, q_goal])) >= 0:
-                    counts["arm_collision_transport"] += 1
-                    continue
-                report.metrics["goal_raised_m"] = dz
-                report.metrics["goal_source_yaw_deg"] = src_yaw
-                report.metrics["above_goal_m"] = float(T_above[2, 3] - T_goal[2, 3])
-                return yaw, T_goal, poses, q
-            return None
-
-        T_grasp, path = None, None
-        counts = Counter()
-        reach_ik = dataclasses.replace(IKConfig(), restarts=cfg.reach_check_restarts)
-        c_src = np.asarray(src_mesh.centroid)
-        z_table = float(c_src[2] - obs.table.height(c_src[None])[0] / obs.table.normal[2])  # under the source
-        checker = None
-        if cfg.grasp_check.enabled:
-            try:
-                # the target beside the source, as the hull of its completed cloud
-                target_hull = trimesh.PointCloud(tgt_cloud).convex_hull
-                checker = MeshGraspChecker(src_mesh, cfg.grasp_check, self.side, z_table, seed=index,
-                                           obstacles_world=(target_hull,))
-            except VilError as e:  # a reconstruction that cannot be cut into a closed body: no checks
-                report.metrics["grasp_check_error"] = str(e)
-                if self.rec is not None:
-                    self.rec.log("grasping/check_note", _rr().TextLog(f"grasp checks skipped: {e}"))
-        # reachable, but the trial on the reconstruction lifted it and lost it in the shake or
-        # hold (``lifted``), or never held it (``dropped``): tried after the unchecked candidates
-        # (lifted ones before them once the trial budget is spent)
-        lifted: list[int] = []
-        dropped: list[int] = []
-        n_checked, held, checked, lifted_all = 0, set(), set(), set()
-
-        def candidate_order() -> Any:
-            for k in order:
-                if n_checked >= cfg.grasp_check.max_checks:
-                    while lifted:
-                        yield lifted.pop(0)
-                yield k
-            while lifted:
-                yield lifted.pop(0)
-            yield from list(dropped)
-
-        n_planned = 0
-        goal_order: dict[int, list[int] | None] = {}
-        check_shift: dict[int, tuple[float, float]] = {}
-        for k in candidate_order():
-            if goal_attempts[0] >= cfg.max_goal_attempts:
-                counts["planning_budget_spent"] += 1
-                break
-            n_planned += 1
-            T = T_cands[k]
-            T_hover = hover_pose(T, cfg.approach)
-            primitive = [P @ off for P in vmp.adapt(start=T_now @ inv_off,
-                                                    via_points=[ViaPoint(gp, T_hover @ inv_off)]).rollout(xs_a)]
-            try:  # the grasp pose itself first: cheap, and most unreachable grasps fail here
-                sim.plan_hand_poses(self.side, [T], ik_cfg=reach_ik)
-            except VilError:
-                counts["grasp_unreachable"] += 1
-                continue
-            if k not in goal_order:
-                goal_order[k] = first_reachable_goal(T, turned_by[k])
-            if goal_order[k] is None:
-                counts["goal_unreachable"] += 1
-                continue
-            if checker is not None and k not in checked and n_checked < cfg.grasp_check.max_checks:
-                n_checked += 1
-                checked.add(int(k))
-                trial = checker.check(T, int(k))
-                check_shift[int(k)] = (trial.closing_translation, trial.closing_rotation_deg)
-                if not trial.success:
-                    counts[f"sim_check:{trial.reason}"] += 1
-                    if trial.reason in ("dropped_during_shake", "dropped_during_hold"):
-                        lifted.append(int(k))
-                        lifted_all.add(int(k))
-                    else:
-                        dropped.append(int(k))
-                    continue
-                held.add(int(k))
-            path, q_plan, n_options, arm_hit = None, None, 0, False
-            for option in approach_paths(T_now, T, primitive[:-1], obstacles, cfg.approach):
-                if n_options == cfg.approach_options:
-                    break
-                n_options += 1
-                legs = [option.transit + _line(option.T_entry, option.T_pre, n), _line(option.T_pre, T, n),
-                        _line(T, make_T(t=[0.0, 0.0, cfg.lift_height]) @ T, n)]
-                try:
-                    q_plan = sim.plan_hand_poses(self.side, [P for leg in legs for P in leg],
-                                                 max_joint_step=cfg.max_joint_step)
-                except VilError:
-                    q_plan = None
-                    continue
-                if arm_scene.first_collision(q_plan) >= 0:
-                    arm_hit, q_plan = True, None
-                    continue
-                path = option
-                break
-            if path is None or q_plan is None:
-                counts["arm_collision" if arm_hit else "grasp_unreachable" if n_options else "no_free_approach"] += 1
-                continue
-            # the joint trajectories planned here are the ones executed (IK again at execution
-            # could pick another branch)
-            q_approach, q_close, q_lift = np.split(q_plan, np.cumsum([len(leg) for leg in legs])[:-1])
-            tp = plan_transport(T, turned_by[k], q_lift[-1], goal_order[k])
-            if tp is None:
-                counts["goal_unreachable"] += 1
-                continue
-            yaw, T_goal, transport, q_transport = tp
-            T_grasp = T
-            report.metrics["grasp_score"] = float(p[k]) if np.isfinite(p[k]) else None
-            report.metrics["grasp_descriptor_loss"] = float(losses[k])
-            report.metrics["approach"] = f"{path.kind}/{path.entry}"
-            report.metrics["goal_yaw_deg"] = yaw
-            if checker is not None:
-                report.metrics["grasp_check"] = ("held" if k in held else "dropped" if k in dropped else
-                                                  "lifted" if k in checked else "not_checked")
-                if int(k) in check_shift:  # how far the hand pushed the reconstruction while closing
-                    report.metrics["check_closing_shift_m"], report.metrics["check_closing_turn_deg"] = check_shift[int(k)]
-            break
-        report.metrics["candidates_rejected"] = dict(counts)
-        report.metrics["grasp_checks"] = n_checked
-        report.metrics["planned_grasps"] = n_planned
-        report.metrics["goal_attempts"] = goal_attempts[0]
-        if self.rec is not None and checked:
-            # the grasps tried on the reconstruction: green held, orange lifted then lost, red dropped
-            ks = sorted(checked)
-            colours = [[60, 200, 90] if k in held else [240, 160, 40] if k in lifted_all else [220, 60, 60] for k in ks]
-            self.rec.log("grasping/checked", _rr().Points3D(T_cands[ks, :3, 3], colors=colours, radii=0.006))
-        lap("motion_planning")
-        if T_grasp is None:
-            report.reason = "unreachable"
-            return self._finish(report, sim)
+        cfg, side = self.cfg, self.side
+        T_grasp = plan.T_grasp
+        approach = plan.path.transit + line_poses(plan.path.T_entry, plan.path.T_pre, cfg.straight_line_steps)
         if self.rec is not None:
             from vil_app.viz.rgbd import log_axes
 
             log_axes(self.rec, "grasping/chosen", T_grasp, 0.08)
-        assert path is not None
-        T_pre = path.T_pre
-        approach = path.transit + _line(path.T_entry, T_pre, n)
-        if self.rec is not None:
-            self.rec.log("execute/world/planned", _rr().LineStrips3D([np.array([T[:3, 3] for T in approach + [T_grasp] + transport])],
-                                                                     colors=[[255, 220, 0]], radii=0.003))
+            self.rec.log("execute/world/planned", _rr().LineStrips3D(
+                [np.array([T[:3, 3] for T in approach + [T_grasp] + plan.transport])], colors=[[255, 220, 0]],
+                radii=0.003))
+        T_obj_start = sim.object_pose("source")
+        sim.set_hand(side, 0.0, 0.35, 0.3)
+        sim.track_arm(side, plan.q_approach, [cfg.approach_seconds / len(approach)] * len(approach))
+        report.metrics["pushed_before_pregrasp_m"] = float(np.linalg.norm(sim.object_pose("source")[:3, 3] - T_obj_start[:3, 3]))
+        # pre-grasp -> grasp and the lift as straight lines: joint-space interpolation between
+        # two IK solutions 10 cm apart swings the open hand sideways into the object
+        n = cfg.straight_line_steps
+        sim.track_arm(side, plan.q_close, [1.0 / n] * n)
+        pushed = float(np.linalg.norm(sim.object_pose("source")[:3, 3] - T_obj_start[:3, 3]))
+        report.metrics["pushed_at_approach_m"] = pushed
+        T_hand_err = invert_T(sim.link_pose(f"{side}_palm")) @ T_grasp
+        report.metrics["hand_tracking_error_m"] = float(np.linalg.norm(T_hand_err[:3, 3]))
+        if pushed > cfg.approach_push_tolerance:
+            report.reason = "collision_at_approach"
+            return None
+        sim.set_hand(side, 1.0, 1.0, 0.6)
+        z0 = sim.object_pose("source")[2, 3]
+        T_palm0 = sim.link_pose(f"{side}_palm")
+        T_rel0 = invert_T(T_palm0) @ sim.object_pose("source")
+        sim.track_arm(side, plan.q_lift, [cfg.lift_seconds / n] * n)
+        lifted = sim.object_pose("source")[2, 3] - z0
+        T_palm1 = sim.link_pose(f"{side}_palm")
+        drift = invert_T(T_rel0) @ invert_T(T_palm1) @ sim.object_pose("source")
+        report.metrics["lift_m"] = float(lifted)
+        report.metrics["grasp_drift_m"] = float(np.linalg.norm(drift[:3, 3]))
+        report.grasp_success = bool(lifted > cfg.lift_check_height and np.linalg.norm(drift[:3, 3]) < cfg.max_grasp_drift_m)
+        if not report.grasp_success:
+            report.reason = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
+            return None
+        T_goal = plan.T_goal
+        axis = cands.T_world_canon[:3, 2] if cands.round_source else None
+        T_held = T_grasp  # the grasp pose that says how the source sits in the hand
+        if cfg.locate_in_hand and cfg.locate_after_lift and cands.round_source:
+            T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, report,
+                                                axis, key="in_hand_lifted")
+        dt = cfg.transport_seconds / len(plan.transport)
+        sim.track_arm(side, plan.q_transport, [dt] * len(plan.transport))
+        if cfg.locate_in_hand:
+            T_goal, _ = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, report, axis)
+        # down from above the goal: a straight line, a waypoint every 2 cm at least
+        T_palm = sim.link_pose(f"{side}_palm")
+        n_down = max(n, int(np.ceil(np.linalg.norm(T_goal[:3, 3] - T_palm[:3, 3]) / 0.02)))
+        sim.execute_hand_poses(side, line_poses(T_palm, T_goal, n_down), [cfg.final_seconds / n_down] * n_down)
+        return Executed(T_goal, T_obj_start, T_rel0 @ drift)
 
-        try:
-            T_obj_start = sim.object_pose("source")
-            sim.set_hand(self.side, 0.0, 0.35, 0.3)
-            sim.track_arm(self.side, q_approach, [cfg.approach_seconds / len(approach)] * len(approach))
-            report.metrics["pushed_before_pregrasp_m"] = float(np.linalg.norm(sim.object_pose("source")[:3, 3] - T_obj_start[:3, 3]))
-            # pre-grasp -> grasp and the lift as straight lines: joint-space interpolation between
-            # two IK solutions 10 cm apart swings the open hand sideways into the object
-            n = cfg.straight_line_steps
-            sim.track_arm(self.side, q_close, [1.0 / n] * n)
-            pushed = float(np.linalg.norm(sim.object_pose("source")[:3, 3] - T_obj_start[:3, 3]))
-            report.metrics["pushed_at_approach_m"] = pushed
-            T_hand_err = invert_T(sim.link_pose(f"{self.side}_palm")) @ T_grasp
-            report.metrics["hand_tracking_error_m"] = float(np.linalg.norm(T_hand_err[:3, 3]))
-            if pushed > cfg.approach_push_tolerance:
-                report.reason = "collision_at_approach"
-                return self._finish(report, sim)
-            sim.set_hand(self.side, 1.0, 1.0, 0.6)
-            z0 = sim.object_pose("source")[2, 3]
-            T_palm0 = sim.link_pose(f"{self.side}_palm")
-            T_rel0 = invert_T(T_palm0) @ sim.object_pose("source")
-            sim.track_arm(self.side, q_lift, [cfg.lift_seconds / n] * n)
-            lifted = sim.object_pose("source")[2, 3] - z0
-            T_palm1 = sim.link_pose(f"{self.side}_palm")
-            drift = invert_T(T_rel0) @ invert_T(T_palm1) @ sim.object_pose("source")
-            report.metrics["lift_m"] = float(lifted)
-            report.metrics["grasp_drift_m"] = float(np.linalg.norm(drift[:3, 3]))
-            report.grasp_success = bool(lifted > cfg.lift_check_height and np.linalg.norm(drift[:3, 3]) < cfg.max_grasp_drift_m)
-            if not report.grasp_success:
-                report.reason = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
-                return self._finish(report, sim)
-            T_goal_planned = T_goal
-            axis = tg.T_world_canon[:3, 2] if round_source else None
-            T_held = T_grasp  # the grasp pose that says how the source sits in the hand
-            if cfg.locate_in_hand and cfg.locate_after_lift and round_source:
-                T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, src_cloud, tgt_cloud, report, axis,
-                                                    key="in_hand_lifted")
-            dt = cfg.transport_seconds / len(transport)
-            sim.track_arm(self.side, q_transport, [dt] * len(transport))
-            if cfg.locate_in_hand:
-                T_goal, _ = self._correct_goal(sim, rng, T_goal, T_held, src_cloud, tgt_cloud, report, axis)
-            # down from above the goal: a straight line, a waypoint every 2 cm at least
-            T_palm = sim.link_pose(f"{self.side}_palm")
-            n_down = max(n, int(np.ceil(np.linalg.norm(T_goal[:3, 3] - T_palm[:3, 3]) / 0.02)))
-            sim.execute_hand_poses(self.side, _line(T_palm, T_goal, n_down), [cfg.final_seconds / n_down] * n_down)
-        except VilError as e:
-            report.reason = "unreachable"
-            report.metrics["error"] = str(e)
-            return self._finish(report, sim)
-        lap("execution")
+    def _evaluate(self, sim: Any, src: Any, tgt: Any, plan: TrialPlan, moved: Executed, report: TrialReport) -> None:
+        """Evaluation (the true objects): the source still held, then poured into or placed in
+        the target (a place sets the source down and lets go first)."""
+        from vil_app.sim.rearrange import check_place, check_pour
+
         # (the centroid of a tall bottle held near its top is farther than holds()'s 12 cm from the palm)
         reach = 0.12 + float(np.max(src.mesh.extents))
         if not sim.holds(self.side, "source", max_distance=reach):  # lost on the way: the task checks would say why not
             report.reason = "dropped_in_transport"
-            return self._finish(report, sim)
-
-        if skill.kind == "pour":
+            return
+        if self.skill.kind == "pour":
             sim.settle(0.5)
-            report.metrics.update(_pour_diagnostics(sim, self.side, src, T_goal_planned, T_goal, T_grasp, T_obj_start,
-                                                    T_rel0 @ drift))
+            report.metrics.update(_pour_diagnostics(sim, self.side, src, plan.T_goal, moved.T_goal, plan.T_grasp,
+                                                    moved.T_obj_start, moved.T_palm_obj_lifted))
             res = check_pour(src, tgt, sim.object_pose("source"), sim.object_pose("target"))
         else:
-            traj = self._set_down(sim, T_goal, report)
+            traj = self._set_down(sim, moved.T_goal, report)
             res = check_place(src, tgt, sim.object_pose("source"), sim.object_pose("target"), np.array(traj))
-        lap("checks")
         report.rearrange_success = bool(res.success)
         report.reason = "success" if res.success else res.reason
         report.metrics.update({k: float(v) for k, v in res.metrics.items()})
-        return self._finish(report, sim)
 
     def _set_down(self, sim: Any, T_goal: np.ndarray, report: TrialReport) -> list[np.ndarray]:
         """Place: lower the hand until the source touches something (a guarded move, as with a
@@ -1032,6 +911,8 @@ class Executor:
         poses over ``place.rest_seconds`` after ``place.settle_seconds``, as learn's
         rearrangement trials do. (Opened where the transport ended, a mug fell the last 3 cm into
         the container and was still moving when checked.)"""
+        from vil_app.pipeline.grasp_planning import line_poses
+
         pc = self.cfg.place
         palm = f"{self.side}_palm"
         p_target = sim.object_pose("target")[:3, 3]
@@ -1051,7 +932,7 @@ class Executor:
         T_now = sim.link_pose(palm)
         try:
             n = self.cfg.straight_line_steps
-            sim.execute_hand_poses(self.side, _line(T_now, retreat_pose(T_now, pc.retreat, pc.retreat_along), n),
+            sim.execute_hand_poses(self.side, line_poses(T_now, retreat_pose(T_now, pc.retreat, pc.retreat_along), n),
                                    [pc.retreat_seconds / n] * n)
         except VilError:
             report.metrics["retreat"] = "unreachable"
