@@ -17,7 +17,6 @@ from vil_app.geometry.se3 import invert_T, rotation_angle_deg
 from vil_app.objects import human_hand as hh
 from vil_app.perception.config import PerceptionConfig
 from vil_app.perception.hand import HAND_ESTIMATORS, FrameObservation, HandFrame, calibrate_skin, skin_mask
-from vil_app.perception.hand_fit import HandFitter, HandState
 from vil_app.perception.objects import OBJECT_SEGMENTERS
 from vil_app.perception.scene import estimate_table, pointmap_world
 

@@ -100,3 +100,22 @@ def test_on_table_a_grasp_from_below_fails_that_holds_in_the_air() -> None:
     assert abs(on_table.table_top - (0.6 - 0.03)) < 1e-3  # the lying cylinder's lowest point
     res = on_table.run(T_obj_hand, seed=0)
     assert not res.success and res.reason == "collision_at_approach"
+
+
+def test_a_grasp_that_holds_the_shake_can_fail_when_the_task_turns_it() -> None:
+    from vil_app.geometry.se3 import rotvec_to_matrix
+    from vil_app.sim.grasp_trial import GraspTrialConfig
+
+    # a 26 cm cylinder held 4 cm above its base survives the lift, shake and hold upright, but
+    # tilted 90 deg (a pour) it swings about the fingers; held at its middle it stays put
+    mesh = trimesh.creation.cylinder(radius=0.03, height=0.26, sections=32)
+    mesh.apply_translation([0, 0, 0.13])
+    world = GraspTrialWorld(ObjectInstance("cylinder", "cylinder_tall", mesh, {}), GraspTrialConfig(on_table=True))
+    tilt = rotvec_to_matrix(np.radians(90.0) * np.array([0.0, 1.0, 0.0]))
+    low, middle = SIDE @ make_T(t=[0.03, 0.0, 0.0]), SIDE @ make_T(t=[-0.06, 0.0, 0.0])  # hand x points down
+    assert world.run(low, seed=0).success
+    turned = world.run(low, seed=0, task_turn=tilt)
+    assert turned.reason == "dropped_when_turned" and turned.drift_rotation_deg > 25.0
+    held = world.run(middle, seed=0, task_turn=tilt)
+    assert held.success, held.reason
+    assert held.drift_rotation_deg < 25.0

@@ -83,9 +83,9 @@ def test_a_held_grasp_is_confirmed_by_more_shakes_and_a_miss_is_tried_once() -> 
     seeds: list[int] = []
     run = GraspTrialWorld.run
 
-    def counted(self, T, seed=0, record=False):  # the real trial, its seeds noted
+    def counted(self, T, seed=0, record=False, task_turn=None):  # the real trial, its seeds noted
         seeds.append(seed)
-        return run(self, T, seed, record)
+        return run(self, T, seed, record, task_turn)
 
     GraspTrialWorld.run = counted
     try:

@@ -52,6 +52,11 @@ def rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(v).as_matrix()
 
 
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Axis times angle (rad) of a rotation matrix."""
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
+
+
 def random_rotation(rng: np.random.Generator, n: int | None = None) -> np.ndarray:
     """Uniform random rotation(s) on SO(3)."""
     return Rotation.random(n, random_state=rng).as_matrix()

@@ -162,7 +162,7 @@ def plan_placement(
     ``T_move = T_kp_target @ inv(T_kp_source)``."""
     X = np.asarray(placement.query_points, dtype=np.float64)
     out = []
-    for field, cloud, desc, T_canon, canon_cloud, T_kp in (
+    for fld, cloud, desc, T_canon, canon_cloud, T_kp in (
         (target_field, target_cloud, placement.target_descriptors, T_world_canon_target, placement.target_cloud,
          placement.T_target_keypoint),
         (source_field, source_cloud, placement.source_descriptors, T_world_canon_source, placement.source_cloud,
@@ -172,13 +172,13 @@ def plan_placement(
         if cfg.keypoint_box_scaling:
             local = apply_T(invert_T(T_canon), np.asarray(cloud, dtype=np.float64))
             T_init = T_canon @ make_T(T_kp[:3, :3], box_scaled_point(T_kp[:3, 3], np.asarray(canon_cloud), local))
-        lat = field.encode(cloud)
+        lat = fld.encode(cloud)
         if cfg.placement_iters <= 0:
-            out.append((T_init, float(descriptor_distances(field, lat, desc, T_init[None], X)[0])))
+            out.append((T_init, float(descriptor_distances(fld, lat, desc, T_init[None], X)[0])))
             continue
         d = torch.as_tensor(np.asarray(desc), dtype=torch.float32)
         with torch.enable_grad():
-            T, loss = optimise_pose(field, lat, d, X, T_init[None], iters=cfg.placement_iters, lr=cfg.lr,
+            T, loss = optimise_pose(fld, lat, d, X, T_init[None], iters=cfg.placement_iters, lr=cfg.lr,
                                     noise=cfg.noise, seed=cfg.seed)
         out.append((T[0], float(loss[0])))
     (T_kt, lt), (T_ks, ls) = out

@@ -25,7 +25,7 @@ import numpy as np
 
 from vil_app.errors import VilError
 from vil_app.objects import human_hand as hh
-from vil_app.perception.hand_fit import FitConfig, HandFitter, HandState, forearm_local_dir, initial_states
+from vil_app.perception.hand_fit import FitConfig, HandFitter, HandState, initial_states
 from vil_app.perception.scene import TablePlane
 from vil_app.registry import Registry
 from vil_app.rendering.camera import Intrinsics

@@ -267,7 +267,9 @@ class GraspPlanner:
                 continue
             if checker is not None and k not in checked and len(checked) < cfg.grasp_check.max_checks:
                 checked.add(k)
-                trial = checker.check(T, k)
+                # the hand's turn from the grasp to the first reachable goal (a pour's tilt)
+                turn = goals.hand_goal(options[0], T, U)[:3, :3] @ T[:3, :3].T if cfg.grasp_check.task_turn else None
+                trial = checker.check(T, k, task_turn=turn)
                 check_shift[k] = (trial.closing_translation, trial.closing_rotation_deg)
                 if not trial.success:
                     self.counts[f"sim_check:{trial.reason}"] += 1

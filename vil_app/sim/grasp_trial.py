@@ -23,7 +23,7 @@ import numpy as np
 import trimesh
 
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import invert_T, make_T, rotation_angle_deg, rotvec_to_matrix
+from vil_app.geometry.se3 import invert_T, make_T, matrix_to_rotvec, rotation_angle_deg, rotvec_to_matrix
 from vil_app.objects.base import ObjectInstance
 from vil_app.sim.hand import FloatingHand
 from vil_app.sim.scene import (
@@ -47,6 +47,7 @@ Reason = Literal[
     "slipped_during_lift",
     "dropped_during_shake",
     "dropped_during_hold",
+    "dropped_when_turned",
 ]
 
 
@@ -78,6 +79,10 @@ class GraspTrialConfig:
     while the hand closes. (With the shake's limits here, 10 of 12 such grasps failed.)"""
     drift_translation: float = 0.02  # m, during the shake and hold, since the lift
     drift_rotation_deg: float = 15.0
+    turn_time: float = 1.0
+    """s to turn the lifted hand as the task turns it (``run(task_turn=...)``), then ``hold_time``."""
+    turn_drift_translation: float = 0.03  # m, since the lift, once turned and held
+    turn_drift_rotation_deg: float = 25.0
     object_height: float = 0.6  # world z of the floating object's frame
     on_table: bool = False
     """The object rests on a table (gravity on throughout, in the orientation given to the world)
@@ -179,8 +184,13 @@ class GraspTrialWorld:
                 names.add(other)
         return tuple(sorted(names))
 
-    def run(self, T_obj_hand: np.ndarray, seed: int = 0, record: bool = False) -> GraspTrialResult:
-        """One trial of the hand pose ``T_obj_hand`` (hand frame -> object frame)."""
+    def run(self, T_obj_hand: np.ndarray, seed: int = 0, record: bool = False,
+            task_turn: np.ndarray | None = None) -> GraspTrialResult:
+        """One trial of the hand pose ``T_obj_hand`` (hand frame -> object frame). ``task_turn``:
+        a world rotation (3x3) the task gives the hand after the lift (a pour tilts the held
+        object); after the hold the hand turns by it about the palm and holds again, and an
+        object that slides or turns in the hand beyond ``turn_drift_*`` fails
+        (``dropped_when_turned``)."""
         cfg = self.cfg
         t_wall = time.perf_counter()
         t_cpu = time.process_time()
@@ -320,6 +330,26 @@ class GraspTrialWorld:
         d = drift()
         if failed(d):
             return finish("dropped_during_hold", d, contacts)
+        if task_turn is not None:
+            # up by the object's size first, so that the turned object clears the table
+            T_up = T_lifted.copy()
+            T_up[2, 3] += float(np.max(self.obj.mesh.extents))
+            for i in range(n_lift):
+                T = T_lifted.copy()
+                T[2, 3] += (T_up[2, 3] - T_lifted[2, 3]) * _min_jerk((i + 1) / n_lift)
+                self.hand.set_float_target(self.hand.offset_for(T))
+                step(1, "turn")
+            rv = matrix_to_rotvec(np.asarray(task_turn, dtype=np.float64))
+            n_turn = max(1, round(cfg.turn_time / self.dt))
+            for i in range(n_turn):
+                T = T_up.copy()
+                T[:3, :3] = rotvec_to_matrix(_min_jerk((i + 1) / n_turn) * rv) @ T_up[:3, :3]
+                self.hand.set_float_target(self.hand.offset_for(T))
+                step(1, "turn")
+            step(int(cfg.hold_time / self.dt), "turn")
+            d = drift()
+            if d[0] > cfg.turn_drift_translation or d[1] > cfg.turn_drift_rotation_deg:
+                return finish("dropped_when_turned", d, contacts)
         return finish("success", d, contacts)
 
 
@@ -399,6 +429,10 @@ class GraspCheckConfig:
     """A grasp holds only if it holds in this many trials, each shaken in other directions (the
     only random part of a trial): a place_mug grasp that held in its one check held in 1 of 4
     such trials on the reconstruction and 1 of 3 on the true mug, and the robot lost it."""
+    task_turn: bool = True
+    """Each check also turns the lifted hand as the planned goal turns it (a pour tilts the
+    source 90-130 deg): in a pour_bottle trial a grasp that held in the shake let the bottle turn
+    69 deg in the hand on the way to the pour, and it poured beside the bowl."""
     trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
 
 
@@ -437,15 +471,18 @@ class MeshGraspChecker:
         self.confirmations = max(1, cfg.confirmations)
         self._world: GraspTrialWorld | None = None
 
-    def check(self, T_world_palm: np.ndarray, index: int) -> GraspTrialResult:
+    def check(self, T_world_palm: np.ndarray, index: int, task_turn: np.ndarray | None = None) -> GraspTrialResult:
         """The trial of palm pose ``T_world_palm`` (candidate ``index`` seeds it): the first that
-        fails of ``confirmations`` trials, else the last."""
+        fails of ``confirmations`` trials, else the last. ``task_turn``: the world rotation of
+        the hand from the grasp to the goal (see ``GraspTrialWorld.run``); the reconstruction's
+        frame here is the world's turned by nothing, so it applies as it is."""
         if self._world is None:
             self._world = GraspTrialWorld(self.obj, self.trial_cfg, obstacles=self.obstacles)
         T = invert_T(self.T_world_ref) @ T_world_palm
-        res = self._world.run(T, trial_seed(self.seed, index))
+        res = self._world.run(T, trial_seed(self.seed, index), task_turn=task_turn)
         for j in range(1, self.confirmations):
             if not res.success:
                 break
-            res = self._world.run(T, int(np.random.SeedSequence([self.seed, index, j]).generate_state(1)[0]))
+            res = self._world.run(T, int(np.random.SeedSequence([self.seed, index, j]).generate_state(1)[0]),
+                                  task_turn=task_turn)
         return res
