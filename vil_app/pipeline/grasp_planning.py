@@ -244,7 +244,7 @@ class GraspPlanner:
         chosen: TrialPlan | None = None
         n_planned = 0
         goal_order: dict[int, list[int] | None] = {}
-        check_shift: dict[int, tuple[float, float]] = {}
+        check_shift: dict[int, tuple[float, float, float, float]] = {}
         for k in candidate_order():
             if self.goal_attempts >= cfg.max_goal_attempts:
                 self.counts["planning_budget_spent"] += 1
@@ -270,7 +270,8 @@ class GraspPlanner:
                 # the hand's turn from the grasp to the first reachable goal (a pour's tilt)
                 turn = goals.hand_goal(options[0], T, U)[:3, :3] @ T[:3, :3].T if cfg.grasp_check.task_turn else None
                 trial = checker.check(T, k, task_turn=turn)
-                check_shift[k] = (trial.closing_translation, trial.closing_rotation_deg)
+                check_shift[k] = (trial.closing_translation, trial.closing_rotation_deg,
+                                  trial.settling_translation, trial.settling_rotation_deg)
                 if not trial.success:
                     self.counts[f"sim_check:{trial.reason}"] += 1
                     if trial.reason in ("dropped_during_shake", "dropped_during_hold"):
@@ -319,8 +320,9 @@ class GraspPlanner:
             if checker is not None:
                 report.metrics["grasp_check"] = ("held" if k in held else "dropped" if k in dropped else
                                                   "lifted" if k in checked else "not_checked")
-                if k in check_shift:  # how far the hand pushed the reconstruction while closing
-                    report.metrics["check_closing_shift_m"], report.metrics["check_closing_turn_deg"] = check_shift[k]
+                if k in check_shift:  # how far the reconstruction moved in the hand while closing and lifting
+                    (report.metrics["check_closing_shift_m"], report.metrics["check_closing_turn_deg"],
+                     report.metrics["check_lift_shift_m"], report.metrics["check_lift_turn_deg"]) = check_shift[k]
             break
         report.metrics["candidates_rejected"] = dict(self.counts)
         report.metrics["grasp_checks"] = len(checked)
