@@ -280,6 +280,13 @@ class GraspPlanner:
                     else:
                         dropped.append(k)
                     continue
+                loose = cfg.grasp_check.max_lift_shift
+                if loose is not None and trial.settling_translation > loose:
+                    # held, but it slid far in the hand as it was lifted: tried with the lifted ones
+                    self.counts["sim_check:loose_lift"] += 1
+                    lifted.append(k)
+                    lifted_all.add(k)
+                    continue
                 held.add(k)
             path, q_plan, n_options, arm_hit = None, None, 0, False
             legs: list[list[np.ndarray]] = []

@@ -433,6 +433,12 @@ class GraspCheckConfig:
     """Each check also turns the lifted hand as the planned goal turns it (a pour tilts the
     source 90-130 deg): in a pour_bottle trial a grasp that held in the shake let the bottle turn
     69 deg in the hand on the way to the pour, and it poured beside the bowl."""
+    max_lift_shift: float | None = 0.035
+    """A held grasp whose object slid farther (m) in the hand during the check's lift is tried
+    only after the unchecked candidates, with those lost in the shake (None: never). The robot
+    fails a grasp that shifts 5 cm while lifting (``ExecuteConfig.max_grasp_drift_m``); the
+    check's shift was within 1.5 cm of the robot's in 3 place_bottle trials. Seed 0, 6 trials
+    each: place_bottle G 0.67 / R 0.67 -> 1.00 / 0.83, the other three tasks unchanged."""
     trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
 
 
