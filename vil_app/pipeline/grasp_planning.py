@@ -272,20 +272,17 @@ class GraspPlanner:
                 trial = checker.check(T, k, task_turn=turn)
                 check_shift[k] = (trial.closing_translation, trial.closing_rotation_deg,
                                   trial.settling_translation, trial.settling_rotation_deg)
-                if not trial.success:
-                    self.counts[f"sim_check:{trial.reason}"] += 1
-                    if trial.reason in ("dropped_during_shake", "dropped_during_hold"):
+                loose = cfg.grasp_check.max_lift_shift
+                # held, but it slid far in the hand as it was lifted: tried with the lifted ones
+                reason = ("loose_lift" if trial.success and loose is not None and trial.settling_translation > loose
+                          else trial.reason)
+                if reason != "success":
+                    self.counts[f"sim_check:{reason}"] += 1
+                    if reason in ("dropped_during_shake", "dropped_during_hold", "loose_lift"):
                         lifted.append(k)
                         lifted_all.add(k)
                     else:
                         dropped.append(k)
-                    continue
-                loose = cfg.grasp_check.max_lift_shift
-                if loose is not None and trial.settling_translation > loose:
-                    # held, but it slid far in the hand as it was lifted: tried with the lifted ones
-                    self.counts["sim_check:loose_lift"] += 1
-                    lifted.append(k)
-                    lifted_all.add(k)
                     continue
                 held.add(k)
             path, q_plan, n_options, arm_hit = None, None, 0, False

@@ -288,12 +288,16 @@ class GraspTrialWorld:
             return d[0] > cfg.drift_translation or d[1] > cfg.drift_rotation_deg
 
         n_lift = max(1, round(cfg.lift_time / self.dt))
-        for i in range(n_lift):
-            s = _min_jerk((i + 1) / n_lift)
-            T = T_world_grasp.copy()
-            T[2, 3] += cfg.lift_height * s
-            self.hand.set_float_target(self.hand.offset_for(T))
-            step(1, "lift")
+
+        def rise(T_from: np.ndarray, dz: float, phase: str) -> None:
+            """The hand straight up by ``dz`` from ``T_from`` (min-jerk, ``lift_time``)."""
+            for i in range(n_lift):
+                T = T_from.copy()
+                T[2, 3] += dz * _min_jerk((i + 1) / n_lift)
+                self.hand.set_float_target(self.hand.offset_for(T))
+                step(1, phase)
+
+        rise(T_world_grasp, cfg.lift_height, "lift")
         step(int(0.1 / self.dt), "lift")
         d = drift()
         if d[0] > cfg.lift_settle_translation or d[1] > cfg.lift_settle_rotation_deg:
@@ -334,11 +338,7 @@ class GraspTrialWorld:
             # up by the object's size first, so that the turned object clears the table
             T_up = T_lifted.copy()
             T_up[2, 3] += float(np.max(self.obj.mesh.extents))
-            for i in range(n_lift):
-                T = T_lifted.copy()
-                T[2, 3] += (T_up[2, 3] - T_lifted[2, 3]) * _min_jerk((i + 1) / n_lift)
-                self.hand.set_float_target(self.hand.offset_for(T))
-                step(1, "turn")
+            rise(T_lifted, T_up[2, 3] - T_lifted[2, 3], "turn")
             rv = matrix_to_rotvec(np.asarray(task_turn, dtype=np.float64))
             n_turn = max(1, round(cfg.turn_time / self.dt))
             for i in range(n_turn):
