@@ -99,6 +99,19 @@ def from_dict(cls: type[C], data: dict[str, Any], where: str = "") -> C:
     return cls(**kwargs)
 
 
+def require_positive(cfg: Any, *names: str, allow_none: bool = False) -> None:
+    """Raise VilError for the first of ``names`` on ``cfg`` that is not > 0 (``None`` passes where
+    ``allow_none``): a negative threshold or duration would not fail, it would quietly change what
+    every trial decides."""
+    for name in names:
+        v = getattr(cfg, name)
+        if v is None and allow_none:
+            continue
+        if v is None or not v > 0:
+            what = "> 0 or null" if allow_none else "> 0"
+            raise VilError(f"config {type(cfg).__name__}.{name} must be {what}, got {v!r}")
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """Plain YAML-friendly dict of a dataclass config (tuples become lists, Paths strings)."""
 

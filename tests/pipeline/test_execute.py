@@ -5,35 +5,35 @@ through the set-down and the place check), the report and the recording."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
+import yaml
 
-from vil_app.config import load_config
+from vil_app.bench.grasp_framework import QUICK_EXECUTE, QUICK_LEARN, QUICK_TASK, _result_key
+from vil_app.bench.grasp_framework import run as bench_grasp_framework
+from vil_app.config import load_config, to_dict
 from vil_app.errors import VilError
 from vil_app.paths import REPO_ROOT
 from vil_app.pipeline.execute import ExecuteConfig, run_execute
+from vil_app.pipeline.grasp_planning import CHECK_COLOURS
 from vil_app.pipeline.learn import LearnConfig, learn
 from vil_app.pipeline.skill import Skill
-from vil_app.viz.core import read_entity_paths
+from vil_app.viz.core import read_entity_paths, read_points
 
-TINY_LEARN = [
-    "candidates.n_candidates=40", "discriminate.top_k=12", "discriminate.n_starts=4", "discriminate.iters=20",
-    "discriminate.n_perturb=2", "placement.n_starts=2", "placement.iters=10", "placement.n_queries=64",
-    "sim.record_trials=1", "sim.relevance=grasp", "reconstruction.n_points=500", "gmm.k_max=2",
-    "gmm.n_init=2", "gmm.robust_copies=2",
-]
-TINY_EXECUTE = ["trials=1", "grasp_samples=4", "skill_grasps=2", "use_evaluator=false", "object_transfer_iters=10",
-                "object_transfer_starts=2", "grasp_transfer_iters=5", "completion_points=500"]
+TINY_LEARN = list(QUICK_LEARN)  # the bench's --quick learns the same skill, so it reuses this one
+TINY_EXECUTE = list(QUICK_EXECUTE)
 
 
 @pytest.fixture(scope="module")
 def skill_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("exec") / "skill"
-    learn([REPO_ROOT / "demos" / "pour_mug"], load_config(LearnConfig, None, TINY_LEARN), out)
+    learn([REPO_ROOT / "demos" / QUICK_TASK], load_config(LearnConfig, None, TINY_LEARN), out)
     return out
 
 
@@ -59,8 +59,14 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
     data = json.loads((tmp_path / "run" / "report.json").read_text())
     assert data["trials"][0]["reason"] == t.reason
     ents = read_entity_paths(tmp_path / "run" / "execute.rrd")
-    if t.metrics.get("grasp_checks", 0) > 0:  # the grasps tried on the reconstruction are shown
-        assert "/grasping/checked" in ents
+    if t.metrics.get("grasp_checks", 0) > 0:  # the grasps tried on the reconstruction, coloured by outcome
+        ((pos, rgb),) = read_points(tmp_path / "run" / "execute.rrd", "/grasping/checked")
+        assert len(pos) == t.metrics["grasp_checks"]
+        n_held = int(np.all(rgb == CHECK_COLOURS["held"], axis=1).sum())
+        rejected = sum(v for r, v in t.metrics["candidates_rejected"].items() if r.startswith("sim_check:"))
+        assert n_held + rejected == len(pos)  # each checked grasp held or was rejected for a reason
+        if t.metrics.get("grasp_check") == "held":
+            assert n_held >= 1
     assert "/execute/head_camera/rgb" in ents and "/execute/head_camera/depth" in ents
     assert any(e.startswith("/execute/world/robot/") for e in ents)
     assert "/execute/world/objects/source" in ents
@@ -93,6 +99,28 @@ def test_same_seed_same_outcome(skill_dir: Path, tmp_path: Path) -> None:
     assert a.metrics.get("grasp_checks") == b.metrics.get("grasp_checks")
 
 
+@pytest.mark.slow
+def test_bench_grasp_framework_quick_resumes(skill_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    shutil.copytree(skill_dir, out / "skills" / f"{QUICK_TASK}_mimo4")
+    first = bench_grasp_framework(out, quick=True, seed=0)
+    row = first["settings"]["mimo4 upright"]
+    res = row[QUICK_TASK]
+    assert not res["reused"] and 0.0 <= res["R"] <= res["G"] <= 1.0
+    assert sum(res["failure_reasons"].values()) == round((1.0 - res["R"]) * first["trials_per_task"])
+    assert row["mean"] == {"G": res["G"], "R": res["R"]}
+    # the quick learn is the tests' tiny learn: every stage came from the copied caches
+    stats = yaml.safe_load((out / "skills" / f"{QUICK_TASK}_mimo4" / "skill.yaml").read_text())["statistics"]
+    assert stats and all(v["cached"] for v in stats.values())
+    assert (out / "runs" / f"{QUICK_TASK}_mimo4_upright" / "report.json").is_file()
+    # a second run in the same directory reuses the result whose key still matches
+    again = bench_grasp_framework(out, quick=True, seed=0)["settings"]["mimo4 upright"][QUICK_TASK]
+    assert again["reused"] and (again["G"], again["R"]) == (res["G"], res["R"])
+    kept = json.loads((out / "results" / f"{QUICK_TASK}_mimo4_upright.json").read_text())
+    other = load_config(ExecuteConfig, None, [*TINY_EXECUTE, "seed=1"])
+    assert _result_key(to_dict(other), out / "skills" / f"{QUICK_TASK}_mimo4", "src") != kept["key"]
+
+
 # what check_place can say of a source carried to the goal and set down
 PLACE_REASONS = {"success", "not_upright", "outside_container", "not_inside", "penetration", "not_at_rest"}
 
@@ -123,7 +151,7 @@ def test_unknown_robot_and_missing_skill(tmp_path: Path) -> None:
     with pytest.raises(VilError, match="does not exist"):
         run_execute(tmp_path / "no_skill", ExecuteConfig(), tmp_path / "run", progress=False)
     r = subprocess.run([sys.executable, "-m", "vil_app.cli", "execute", "--robot", "armar-x", "--skill",
-                        str(tmp_path / "no_skill")], capture_output=True, text=True, timeout=120)
+                        str(tmp_path / "no_skill")], check=False, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "armar-de-sim" in r.stderr  # the known robots are listed
 

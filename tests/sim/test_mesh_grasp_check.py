@@ -96,3 +96,19 @@ def test_a_held_grasp_is_confirmed_by_more_shakes_and_a_miss_is_tried_once() -> 
         GraspTrialWorld.run = run
     assert held.success and n_held == 3 and len(set(seeds[:3])) == 3
     assert not miss.success and len(seeds) == 4
+
+
+@pytest.mark.parametrize("override, field", [
+    ("grasp_check.max_lift_shift=-0.01", "max_lift_shift"),
+    ("grasp_check.confirmations=0", "confirmations"),
+    ("grasp_check.trial.turn_drift_translation=0", "turn_drift_translation"),
+    ("grasp_check.trial.turn_drift_rotation_deg=-5", "turn_drift_rotation_deg"),
+])
+def test_thresholds_that_would_quietly_change_every_check_are_refused(override: str, field: str) -> None:
+    from vil_app.config import load_config
+    from vil_app.pipeline.execute import ExecuteConfig
+
+    with pytest.raises(VilError, match=field):
+        load_config(ExecuteConfig, None, [override])
+    # None switches the loose-lift deferral off, which is allowed
+    assert load_config(ExecuteConfig, None, ["grasp_check.max_lift_shift=null"]).grasp_check.max_lift_shift is None

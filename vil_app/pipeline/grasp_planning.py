@@ -27,6 +27,12 @@ if TYPE_CHECKING:
     from vil_app.pipeline.execute import Candidates, Completed, ExecuteConfig, Seen, TrialReport
 
 
+# ``grasping/checked``: the grasps tried on the reconstruction, by their outcome there (held;
+# lifted, then lost in the shake or hold or sliding in the lift; dropped, never held or lost in the turn)
+CHECK_COLOURS: dict[str, tuple[int, int, int]] = {"held": (60, 200, 90), "lifted": (240, 160, 40),
+                                                  "dropped": (220, 60, 60)}
+
+
 def line_poses(T_a: np.ndarray, T_b: np.ndarray, n: int) -> list[np.ndarray]:
     """``n`` poses from ``T_a`` (excluded) to ``T_b`` on the straight line between their origins,
     with ``T_b``'s rotation (here both have the same one)."""
@@ -335,8 +341,7 @@ class GraspPlanner:
         if self.rec is not None and checked:
             import rerun as rr
 
-            # the grasps tried on the reconstruction: green held, orange lifted then lost, red dropped
             ks = sorted(checked)
-            colours = [[60, 200, 90] if k in held else [240, 160, 40] if k in lifted_all else [220, 60, 60] for k in ks]
+            colours = [CHECK_COLOURS["held" if k in held else "lifted" if k in lifted_all else "dropped"] for k in ks]
             self.rec.log("grasping/checked", rr.Points3D(cands.T[ks, :3, 3], colors=colours, radii=0.006))
         return chosen

@@ -22,8 +22,15 @@ from typing import Literal
 import numpy as np
 import trimesh
 
+from vil_app.config import require_positive
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import invert_T, make_T, matrix_to_rotvec, rotation_angle_deg, rotvec_to_matrix
+from vil_app.geometry.se3 import (
+    invert_T,
+    make_T,
+    matrix_to_rotvec,
+    rotation_angle_deg,
+    rotvec_to_matrix,
+)
 from vil_app.objects.base import ObjectInstance
 from vil_app.sim.hand import FloatingHand
 from vil_app.sim.scene import (
@@ -90,6 +97,12 @@ class GraspTrialConfig:
     cannot curl under it; this is how the robot meets it (see ``GraspTrialWorld``)."""
     rest_time: float = 0.25  # s the object settles on the table before the approach
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+
+    def __post_init__(self) -> None:
+        require_positive(self, "approach_time", "close_time", "lift_height", "lift_time", "hold_time",
+                         "approach_move_tol", "lift_settle_translation", "lift_settle_rotation_deg",
+                         "drift_translation", "drift_rotation_deg", "turn_time", "turn_drift_translation",
+                         "turn_drift_rotation_deg")
 
 
 @dataclass(frozen=True)
@@ -440,6 +453,10 @@ class GraspCheckConfig:
     check's shift was within 1.5 cm of the robot's in 3 place_bottle trials. Seed 0, 6 trials
     each: place_bottle G 0.67 / R 0.67 -> 1.00 / 0.83, the other three tasks unchanged."""
     trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
+
+    def __post_init__(self) -> None:
+        require_positive(self, "confirmations")
+        require_positive(self, "max_lift_shift", allow_none=True)
 
 
 class MeshGraspChecker:

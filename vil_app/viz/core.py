@@ -82,6 +82,26 @@ def read_entity_paths(path: str | Path) -> set[str]:
     return {str(c.entity_path) for c in rc.RrdReader(str(path)).stream()}
 
 
+def read_points(path: str | Path, entity: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each ``Points3D`` row logged at ``entity`` in an ``.rrd`` file, in file order, as
+    ((N, 3) positions, (N, 3) uint8 RGB colours); for tests that check what a recording shows."""
+    import rerun.chunk as rc
+
+    rows: list[tuple[np.ndarray, np.ndarray]] = []
+    for c in rc.RrdReader(str(path)).stream():
+        if str(c.entity_path) != entity:
+            continue
+        batch = c.to_record_batch()
+        if "Points3D:positions" not in batch.schema.names:
+            continue
+        colours = batch.column("Points3D:colors").to_pylist() if "Points3D:colors" in batch.schema.names else None
+        for i, pos in enumerate(batch.column("Points3D:positions").to_pylist()):
+            packed = np.asarray(colours[i] if colours and colours[i] else [], dtype=np.uint32)
+            rgb = np.stack([(packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255], axis=-1).astype(np.uint8)
+            rows.append((np.asarray(pos, dtype=np.float64).reshape(-1, 3), rgb.reshape(-1, 3)))
+    return rows
+
+
 def set_frame(rec: rr.RecordingStream, index: int) -> None:
     """Set the ``frame`` timeline (demo frame index) for what is logged next."""
     rec.set_time(TIMELINE_FRAME, sequence=int(index))
