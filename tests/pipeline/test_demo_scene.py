@@ -50,7 +50,8 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     from vil_app.mimo.field import MiseConfig
     from vil_app.perception.config import PerceptionConfig
     from vil_app.perception.stage import perceive
-    from vil_app.pipeline.learn import ReconstructionConfig, reconstruct_demo
+    from vil_app.pipeline.learn import reconstruct_demo
+    from vil_app.pipeline.learn_config import ReconstructionConfig
 
     root = tmp_path_factory.mktemp("demo_scene")
     demo = generate_demo(SynthConfig(task="pour_mug", seed=1, resolution="320x288", speed=3.0, rrd=False),

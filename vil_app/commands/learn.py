@@ -27,7 +27,8 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from vil_app.config import load_config
-        from vil_app.pipeline.learn import LearnConfig, default_config_path, learn
+        from vil_app.pipeline.learn import learn
+        from vil_app.pipeline.learn_config import LearnConfig, default_config_path
 
         console = Console()
         overrides = list(set_)

@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections import Counter
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import trimesh
@@ -25,286 +23,22 @@ from vil_app.config import save_config
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T, remove_twist, rotation_angle_deg
 from vil_app.io import atomic_write_text
-from vil_app.motion.approach import ApproachConfig
-from vil_app.motion.arm_collision import ArmCheckConfig
-from vil_app.perception.single_view import HeldObjectConfig, locate_held_object
-from vil_app.pipeline.target_completion import TargetCompletion, TargetCompletionConfig, complete_target
+from vil_app.perception.single_view import locate_held_object
+from vil_app.pipeline.execute_config import ExecuteConfig
+from vil_app.pipeline.target_completion import complete_target
+from vil_app.pipeline.trial_results import (
+    Candidates,
+    Completed,
+    Executed,
+    ExecuteReport,
+    Seen,
+    TrialReport,
+)
 from vil_app.rendering.noise import DepthNoise, apply_depth_noise
-from vil_app.sim.grasp_trial import GraspCheckConfig
 from vil_app.sim.rearrange import retreat_pose
 
 if TYPE_CHECKING:
-    from vil_app.perception.scene import TablePlane
     from vil_app.pipeline.grasp_planning import GoalOptions, TrialPlan
-
-
-@dataclass(frozen=True)
-class PlaceConfig:
-    """How a placed source is set down (as in learn's rearrangement trials, sim.rearrange)."""
-
-    max_descent: float = 0.03
-    """m the hand may go below the goal looking for contact."""
-    descent_step: float = 0.003
-    descent_step_seconds: float = 0.05
-    press: float = 0.01
-    """m further down after the first contact (sets a source that tilted in the hand flat)."""
-    support_normal_z: float = 0.7
-    """Only a contact whose normal is this near vertical stops the descent: a wall is not what the
-    source stands on (in two place trials the source touched something at the goal itself, was
-    pressed on, and ended on its side)."""
-    settle_before_release: float = 0.3
-    release_seconds: float = 0.5
-    retreat: float = 0.08
-    """m the open hand moves away after opening."""
-    retreat_along: Literal["approach", "up"] = "up"
-    """Straight up, or back along the hand's approach axis. Backing out along an oblique approach
-    dragged the source over with the opening fingers: of 8 place trials (place_mug 1, 3, 4, 6 and
-    place_bottle 0, 3, 6, 7 of seed 0) 5 succeeded backing out and 7 going up."""
-    retreat_seconds: float = 0.6
-    settle_seconds: float = 1.0
-    """s after the retreat before the rest check (the retreat can nudge the source and the target)."""
-    rest_seconds: float = 1.0
-    """The source's motion over this time decides whether it rests."""
-
-
-@dataclass(frozen=True)
-class ExecuteConfig:
-    """Options of ``vil-app execute`` (defaults are the benchmark protocol's)."""
-
-    robot: str = "armar-de-sim"
-    trials: int = 3
-    seed: int = 0
-    pose: Literal["upright", "arbitrary"] = "upright"
-    split: Literal["test", "ood"] = "test"
-    scene: Literal["random", "demo"] = "random"
-    mimo_variant: str = ""
-    """MIMO variant to use ("" = the skill's)."""
-    scene_attempts: int = 3
-    """Arbitrary poses: drops of the source until it comes to rest on the table."""
-    grasp_samples: int = 24
-    """Grasps drawn from the skill's GMM per trial (where the source is symmetric, each with its
-    ``grasp_yaw_tries`` turns)."""
-    skill_grasps: int = 24
-    """The skill's own grasps (those the GMM was fitted to, which held in learn's trials) that
-    join the GMM draws as candidates, at most this many."""
-    use_evaluator: bool = True
-    xi: float = 0.9
-    """Refine a grasp when the evaluator's success probability is below this."""
-    refine_lr: float = 1e-3
-    refine_steps: int = 30
-    refine_top: int = 6
-    """Refine at most this many of the best-scored grasps (each until p >= xi or refine_steps)."""
-    camera_noise: bool = True
-    max_backoff: float = 0.03
-    """Grasps are backed off along their approach axis until free of the reconstruction (m, at most)."""
-    min_closing_points: int = 40
-    """Reconstruction points (of 4000) between the fingers for a grasp to count as feasible."""
-    table_clearance: float = 0.01
-    """Least height (m) of the open hand above the table at the grasp and pre-grasp poses."""
-    approach: ApproachConfig = field(default_factory=ApproachConfig)
-    """The approach path: pre-grasp offset, hover / stand-off entries, clearances (motion.approach)."""
-    arm_check: ArmCheckConfig = field(default_factory=ArmCheckConfig)
-    """The links behind the hand checked along the planned joint trajectories (motion.arm_collision)."""
-    lift_height: float = 0.08
-    """After closing, the hand lifts the source straight up this far (m) before the task motion,
-    so that the grasp check does not depend on the shape of the demonstrated motion."""
-    lift_seconds: float = 0.8
-    straight_line_steps: int = 5
-    """Cartesian waypoints of the final approach (pre-grasp -> grasp) and of the lift."""
-    keyframe: str = "ready"
-    """The robot's configuration at the start of a trial (hands raised, clear of the objects)."""
-    reach_check_restarts: int = 15
-    """IK restarts of the first check of a grasp pose (a full IK gives up after 40: on a trial
-    where 16 grasps were out of reach, planning took 81 s)."""
-    approach_options: int = 6
-    """Free approach paths tried per grasp (in the planner's order) until IK follows one."""
-    max_joint_step: float = 1.0
-    """A grasp whose approach or transport needs a larger joint step (rad) between two waypoints
-    (an arm reconfiguration, swinging it through the scene) is passed over."""
-    max_goal_attempts: int = 200
-    """Placement goals (turns x raises of the goal, each an IK solve and maybe a whole transport)
-    tried per trial at most; then the trial stops planning (``planning_budget_spent``). On a
-    trial whose 144 candidates all had goals out of reach or blocked, 696 were tried in 131 s;
-    no trial that succeeded needed more than 100."""
-    approach_waypoints: int = 12
-    """Poses of the movement primitive's approach to the hover pose (when that path is free)."""
-    approach_seconds: float = 3.0
-    approach_push_tolerance: float = 0.01
-    """The source pushed farther than this (m) by the approach: the trial fails as collision_at_approach."""
-    lift_check_height: float = 0.05
-    """Grasp success: the source rose at least this much above its start and moves with the hand."""
-    max_grasp_drift_m: float = 0.05
-    """... and it shifted in the hand by less than this (m) during the lift. A smaller shift is
-    corrected above the goal, where the robot looks at the source in its hand (``locate_in_hand``);
-    with 3 cm, two pour_mug and place_bottle trials of 8 had failed as slipped_in_hand at 3.1 and
-    3.2 cm, the source lifted 7 cm."""
-    vmp_waypoints: int = 14
-    check_height: float = 0.06
-    """The transport ends at least this far (m) above the goal; from there a straight line to the goal."""
-    transport_clearance: float = 0.02
-    """Where the carried source is over the target, the transport holds its lowest point this far
-    (m) above the target's highest (``motion.transport``), so that it enters only from above."""
-    transport_margin: float = 0.04
-    """The source is over the target where within this distance (m, plan view) of it."""
-    locate_in_hand: bool = True
-    """Above the goal, look at the held source and correct the goal for how it sits in the hand."""
-    locate_after_lift: bool = True
-    """Look at a held round source (a bottle) right after the lift too. The closing moved bottles
-    2-8 cm in the hand, and above the goal the arm hid them from the head camera in 2 of 6
-    pour_bottle trials. Measured 2026-12-18, 6 trials per task, seed 0: pour_bottle R 1/6 -> 3/6,
-    place_bottle unchanged. Mugs are not looked at then: place_mug lost one of 6 (its located
-    pose at the lift was off), pour_mug was unchanged."""
-    look_seconds: float = 0.4
-    max_in_hand_shift: float = 0.10
-    """A located shift larger than this (m), or a turn beyond ``max_in_hand_turn_deg``, is not
-    trusted. (A bottle grasped for pouring moved 2-8 cm in the hand while it closed; with 6 cm, and
-    a 5 cm search radius, an 8.1 cm shift the look had found was dropped and the bottle poured
-    outside the bowl. With 10 cm and 8 cm: 6 trials each of the four tasks, seed 0, 2026-12-18, the
-    same outcomes in pour_mug, place_mug and place_bottle, one more pour_bottle success.)"""
-    max_in_hand_turn_deg: float = 45.0
-    held: HeldObjectConfig = field(default_factory=lambda: HeldObjectConfig(search_radius_m=0.08))
-    """Locating the source in the hand (search radius about the prediction, ICP)."""
-    final_seconds: float = 1.0
-    goal_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
-    """Turns of the placement goal about the target's axis tried, in order, when the goal is
-    unreachable (only those under which the target's reconstruction is symmetric)."""
-    grasp_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
-    """Turns of each grasp about the source's axis added as candidates, where the source's
-    reconstruction is symmetric under the turn (a bottle: any yaw; a mug: none). The registered
-    frame's yaw of a symmetric source is arbitrary, and so is the side the demonstrated grasp
-    lands on: without the turns, all grasps of one trial can sit out of the arm's reach."""
-    goal_source_yaws_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
-    """Turns of a round source about its own axis at the goal tried, in order, after the
-    unturned goal, where that axis is within ``goal_source_max_tilt_deg`` of vertical there:
-    the source lands the same, and the hand turns about a vertical line, in the same relation
-    to gravity. (In one place_bottle trial 125 of 146 candidates had no goal in reach.)"""
-    goal_source_max_tilt_deg: float = 30.0
-    grasp_yaw_tries: int = 3
-    """Per grasp, at most this many of its turns are kept: those whose approach points most
-    along the line from the shoulder to the grasp (a reach heuristic; IK decides)."""
-    grasp_turn_from_above: float = 1.0
-    """Weight of an approach from above (minus the approach axis' z) against the reach heuristic
-    when choosing the turns."""
-    transport_seconds: float = 4.0
-    place: PlaceConfig = field(default_factory=PlaceConfig)
-    pour_raises_m: tuple[float, ...] = (0.0, 0.04, 0.08)
-    """Pouring, a goal blocked by the arm (the wrist in the target's rim) or out of reach is
-    tried this much higher (m; the pour check allows the opening up to 20 cm above the rim)."""
-    object_transfer_iters: int = 50
-    object_transfer_starts: int = 10
-    grasp_transfer_iters: int = 0
-    """Per-grasp descriptor refinement after the object frame (0: grasps ride on the registered
-    frame; the descriptors' azimuth errors of 30-110 deg on one-view reconstructions, measured in
-    docs/method.md, make the refinement move good grasps off their part)."""
-    placement_transfer_iters: int = 0
-    """Descriptor refinement of the placement keypoint frames (0: the demonstrated relation of
-    the two registered object frames)."""
-    role_size_weight: float = 1.0
-    """Weight of the size term when telling the source from the target (see ``_assign_roles``)."""
-    grasp_check: GraspCheckConfig = field(default_factory=GraspCheckConfig)
-    """Reachable candidates are first tried in simulation on the source's reconstruction (on a
-    table); those that drop it are tried last."""
-    register_frames: bool = True
-    """Refine the object-frame transfers by ICP onto the completed and observed clouds."""
-    completion_points: int = 1500
-    target_completion: TargetCompletionConfig = field(default_factory=TargetCompletionConfig)
-    """How the target is completed: MIMO, or the canonical shape fitted where MIMO fails."""
-    record_every_steps: int = 20
-    """Log the robot and objects to the recording every this many physics steps."""
-    threads: int = 1
-    """Torch threads for a trial's reconstruction, transfer and scoring, pinned so that a seed
-    gives the same trials on any core count (see vil_app.threads)."""
-
-
-@dataclass
-class TrialReport:
-    index: int
-    source: str
-    target: str
-    grasp_success: bool = False
-    rearrange_success: bool = False
-    reason: str = ""
-    timings: dict[str, float] = field(default_factory=dict)
-    metrics: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class ExecuteReport:
-    skill: str
-    task: str
-    config: dict[str, Any]
-    trials: list[TrialReport]
-
-    @property
-    def grasp_rate(self) -> float:
-        return float(np.mean([t.grasp_success for t in self.trials])) if self.trials else 0.0
-
-    @property
-    def rearrange_rate(self) -> float:
-        return float(np.mean([t.rearrange_success for t in self.trials])) if self.trials else 0.0
-
-    def failure_reasons(self) -> dict[str, int]:
-        return dict(Counter(t.reason for t in self.trials if not t.rearrange_success))
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "skill": self.skill, "task": self.task, "config": self.config,
-            "grasp_success": self.grasp_rate, "rearrange_success": self.rearrange_rate,
-            "failure_reasons": self.failure_reasons(), "trials": [asdict(t) for t in self.trials],
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class Seen:
-    """What the head camera gave: the table and the two objects' partial clouds (world), roles
-    assigned."""
-
-    table: TablePlane
-    T_wc: np.ndarray
-    source: np.ndarray
-    target: np.ndarray
-
-    @property
-    def table_plane(self) -> np.ndarray:
-        """(4,) normal and offset."""
-        return np.append(self.table.normal, self.table.offset)
-
-
-@dataclass(frozen=True, eq=False)
-class Completed:
-    """The source reconstructed (its mesh and points sampled on it) and the target completed."""
-
-    source_mesh: trimesh.Trimesh
-    source: np.ndarray
-    target: TargetCompletion
-
-
-@dataclass(frozen=True, eq=False)
-class Candidates:
-    """The trial's grasp candidates on the observed source (world), best first in ``order``."""
-
-    T_world_canon: np.ndarray
-    """The source's canonical frame as transferred."""
-    T: np.ndarray
-    """(N, 4, 4) hand poses (backed off where needed, refined where scored below xi)."""
-    turned_by: np.ndarray
-    """(N, 4, 4) the world turn about a round source's axis applied to each (identity: none)."""
-    round_source: bool
-    losses: np.ndarray
-    feasible: np.ndarray
-    p: np.ndarray
-    """Evaluator success probabilities (NaN without an evaluator)."""
-    order: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
-class Executed:
-    """After the motion: the hand goal as corrected in the hand, the source's pose before the
-    grasp, and its pose in the palm right after the lift."""
-
-    T_goal: np.ndarray
-    T_obj_start: np.ndarray
-    T_palm_obj_lifted: np.ndarray
 
 
 class _Laps:
@@ -786,7 +520,12 @@ class Executor:
         the target's axis where the target is symmetric under them (a bowl: any yaw; a box:
         180 deg), about a round source's axis where it stands near upright at the goal, and
         (pouring) raised."""
-        from vil_app.grasping.inference import plan_placement, symmetric_yaws, transfer_object_frame, turn_about_axis
+        from vil_app.grasping.inference import (
+            plan_placement,
+            symmetric_yaws,
+            transfer_object_frame,
+            turn_about_axis,
+        )
         from vil_app.mimo.transfer import ViewEvidence
         from vil_app.pipeline.grasp_planning import GoalOptions
 
@@ -963,8 +702,8 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
     ``config.yaml`` and ``execute.rrd`` into ``out_dir``."""
     from vil_app.pipeline.skill import Skill, check_candidate_counts
     from vil_app.robots import get_robot
-    from vil_app.viz.blueprint import send_blueprint
     from vil_app.threads import check_threads
+    from vil_app.viz.blueprint import send_blueprint
     from vil_app.viz.core import close_recording, open_recording
 
     robot = get_robot(cfg.robot)  # an unknown robot is refused first, listing the known ones

@@ -24,7 +24,8 @@ from vil_app.motion.ik import IKConfig
 
 if TYPE_CHECKING:
     from vil_app.motion.approach import ApproachPath
-    from vil_app.pipeline.execute import Candidates, Completed, ExecuteConfig, Seen, TrialReport
+    from vil_app.pipeline.execute_config import ExecuteConfig
+    from vil_app.pipeline.trial_results import Candidates, Completed, Seen, TrialReport
 
 
 # ``grasping/checked``: the grasps tried on the reconstruction, by their outcome there (held;

@@ -35,9 +35,9 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -47,28 +47,40 @@ from vil_app import __version__
 from vil_app.config import to_dict
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T
-from vil_app.grasping.antipodal import AntipodalConfig, GraspCandidates, sample_antipodal_grasps
+from vil_app.grasping.antipodal import GraspCandidates, sample_antipodal_grasps
 from vil_app.grasping.collision import HandCollisionChecker
-from vil_app.grasping.discriminate import DiscriminateConfig, discriminate_and_transfer, most_demo_like
+from vil_app.grasping.discriminate import (
+    DiscriminateConfig,
+    discriminate_and_transfer,
+    most_demo_like,
+)
 from vil_app.grasping.discriminate import hand_query_points as discriminate_query_points
-from vil_app.grasping.hand_model import DEFAULT_HAND, HandGeometry, load_hand
-from vil_app.grasping.retarget import RetargetConfig, retarget_grasp
-from vil_app.grasping.rgmm import RGMM
+from vil_app.grasping.hand_model import HandGeometry, load_hand
+from vil_app.grasping.retarget import retarget_grasp
 from vil_app.grasping.rgmm import fit as fit_rgmm
 from vil_app.io import atomic_dir, atomic_save_npz, atomic_write_text
 from vil_app.mimo.field import (
     MIMO_WEIGHTS_DIR,
     MimoField,
-    MiseConfig,
     load_field_file,
     weights_path,
 )
 from vil_app.motion.vmp import VMP
-from vil_app.perception.config import PerceptionConfig
 from vil_app.perception.demonstration import Demonstration
+from vil_app.pipeline.learn_config import LearnConfig, PlacementConfig, ReconstructionConfig
+from vil_app.pipeline.learn_results import (
+    Fusion,
+    GmmStage,
+    LearnResult,
+    Reconstruction,
+    References,
+    TrialOutcomes,
+    _load_candidates,
+    _save_candidates,
+)
 from vil_app.pipeline.skill import SKILL_FORMAT_VERSION, PlacementReference, Skill
 from vil_app.pipeline.stages import Stage, StageRecord, fingerprint, run_stage
-from vil_app.pipeline.target_completion import TargetCompletionConfig, complete_target
+from vil_app.pipeline.target_completion import complete_target
 from vil_app.sim.grasp_trial import (
     GraspTrialConfig,
     GraspTrialResult,
@@ -82,316 +94,6 @@ from vil_app.sim.scene import prepare_collision
 
 STAGES_DIR = "stages"
 RRD_NAME = "learn.rrd"
-
-
-# =============================================================================================
-# Configuration
-# =============================================================================================
-@dataclass(frozen=True)
-class ReconstructionConfig:
-    """MIMO shape completion of the demo clouds."""
-
-    n_points: int = 1500  # points sampled on each reconstruction (P_r) and on the canonical objects
-    mise: MiseConfig = field(default_factory=MiseConfig)
-    target: TargetCompletionConfig = field(default_factory=TargetCompletionConfig)
-    """The target: MIMO, or its category's canonical shape fitted to the view where MIMO fails
-    (``pipeline.target_completion``; the same rule as execute's)."""
-
-
-@dataclass(frozen=True)
-class PlacementConfig:
-    """The demonstrated placement carried over to the canonical objects.
-
-    ``frames`` (default): the canonical source and target frames are placed on the demo's
-    objects (MIMO object-frame transfer refined by ICP, ``grasping.inference``), the source at
-    t_g moved by the perceived source motion to t_T; the relation of the two frames is the goal.
-    ``keypoint``: R-NDF relational transfer (a keypoint frame at the closest region at t_T,
-    transferred by descriptors alone onto each canonical object; measured to lose the pouring
-    tilt on one-view reconstructions, ``docs/method.md``)."""
-
-    method: Literal["frames", "keypoint"] = "frames"
-
-    n_queries: int = 150  # R-NDF uses 500; on 2 CPU cores each query costs (measured: ~0.8 s per
-    # iteration for 10 starts x 300 queries on the shared machine)
-    sigma: float = 0.025  # m, Gaussian query set around the keypoint
-    n_starts: int = 8
-    iters: int = 100
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Grasp trials of the fused set, rearrangement trials of the successful grasps."""
-
-    grasp: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
-    """On a table (as the robot meets the object): grasps replayed from 4 place_bottle trials on
-    the robot held in the floating trial in 3 cases, on the robot in 1; the on-table trial
-    agreed with the robot in all 4."""
-    rearrange: RearrangeTrialConfig = field(default_factory=RearrangeTrialConfig)
-    max_rearrange: int = 16  # rearrangement trials at most (direct transfers first, then by similarity)
-    relevance: Literal["rearrangement", "grasp"] = "rearrangement"
-    """Which trial decides task relevance: the task's rearrangement trial (the paper), or only the
-    grasp trial (for tasks without a rearrangement check; the GMM then learns every successful
-    grasp among the fused, demo-similar candidates)."""
-    grasp_batch: int = 32  # fused grasps simulated per round of grasp trials
-    min_grasp_successes: int = 12
-    """Rounds of grasp trials go on until this many fused grasps held (or all were tried). The
-    demonstrated part may not hold in the hand at all (place_bottle's demo holds the cap of a
-    0.75 kg bottle): the 32 most demo-like of 800 candidates were all cap grasps, 1 held, and
-    learn failed; later rounds reach the neck."""
-    record_trials: int = 3  # trials re-run with a trace for the recording (successes first)
-    table_clearance: float | None = 0.01
-    """Least height (m) of the open hand above the upright canonical object's support plane at
-    the grasp and pre-grasp poses; None: no table (grasps under the base are then learned too)."""
-
-
-@dataclass(frozen=True)
-class GmmConfig:
-    k_min: int = 1
-    k_max: int = 12
-    """Most components BIC may choose. With 4, BIC still fell at 4 on pour_mug's 61 grasps, and
-    the GMM's draws held 0.33 of the time on 5 test mugs (0.30 on the canonical mug); with 8 it
-    chose 8 (0.61 / 0.80), with 12 it chose 9 (0.61 / 0.72)."""
-    n_init: int = 3
-    max_iter: int = 100
-    min_points_per_component: int = 3
-    """Fewest grasps per component for a k to be tried. Successful grasps come in a few tight
-    clusters (e.g. handle and rim of a mug); requiring 7 per component (a full 6x6 covariance
-    from its own data) left only k = 1 for 13 grasps, whose samples fell between the clusters
-    and held 0 of 24 times on the canonical mug (the cluster grasps themselves: 10 of 13)."""
-    min_std_position: float = 0.002  # m: variance floor of every component (with too few grasps to fill 6x6)
-    min_std_rotation_deg: float = 2.0
-    covariance: Literal["full", "diag"] = "diag"
-    """``diag``: BIC charges 13 parameters per component instead of 28, and with 10-20 grasps it
-    then keeps a mug's handle and rim clusters apart (full: 2 components, 21 % of 24 samples
-    held on the canonical mug; diag: 3 components, 67 %)."""
-    robust_copies: int = 8
-    """Perturbed copies of each task-relevant grasp re-tried in the grasp trial; the ones that
-    hold join the GMM's data. Simulated grasps are fragile, and a GMM fitted to isolated
-    successes samples between them; the copies give it the spread that really holds."""
-    robust_trans_std: float = 0.003
-    robust_rot_std_deg: float = 3.0
-    similarity_ratio: float | None = 1.6
-    """Only task-relevant grasps whose pose-descriptor distance to the demo grasp is at most this
-    many times the most demo-like one's enter the GMM (``discriminate.most_demo_like``; None: all).
-    pour_mug, 800 candidates: the 12 grasps that poured were 6 on the handle (distances 4.8-8.5)
-    and 6 on rim or body (8.2-8.8); 1.6 keeps the 4 nearest, all on the handle."""
-    min_similar: int = 2  # the most demo-like task-relevant grasps kept whatever the ratio
-
-
-@dataclass(frozen=True)
-class LearnConfig:
-    """``vil-app learn``: every setting of the pipeline (configs/learn.yaml overrides these)."""
-
-    seed: int = 0
-    workers: int = 2  # processes for the simulated trials
-    threads: int = 1
-    """Torch threads for perception, reconstruction and transfer, pinned so that a seed learns
-    the same skill on any core count (see vil_app.threads)."""
-    mimo_variant: str = "mimo4"
-    mimo_weights_dir: str = ""
-    """Folder of ``<category>_<variant>.pt`` MIMO weights; empty = the shipped vil_app/weights/mimo."""
-    hand: str = DEFAULT_HAND
-    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
-    reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
-    placement: PlacementConfig = field(default_factory=PlacementConfig)
-    retarget: RetargetConfig = field(default_factory=RetargetConfig)
-    candidates: AntipodalConfig = field(default_factory=lambda: AntipodalConfig(n_candidates=800, max_approach_z=0.25,
-                                                                               support_clearance=0.01))
-    """The robot meets the object standing on a table: candidates approaching from below
-    (``max_approach_z``) or whose open hand reaches under its base (``support_clearance``) are not
-    sampled. 800: the demonstrated part needs enough candidates (a mug's handle had 4 of 200, 16 of
-    800; the 8 most demo-like of the 800 were all on the handle)."""
-    discriminate: DiscriminateConfig = field(default_factory=lambda: DiscriminateConfig(top_k=128))
-    """(i) discrimination + (ii) direct transfer (vil_app.grasping.discriminate), per demo; the
-    ``top_k`` most demo-like candidates are tried in rounds (``sim.grasp_batch``)."""
-    sim: SimConfig = field(default_factory=SimConfig)
-    gmm: GmmConfig = field(default_factory=GmmConfig)
-    gmm_samples_logged: int = 50
-    log_video: bool = True  # the demo video (rgb, depth, masks) in learn.rrd
-
-
-def default_config_path() -> Path:
-    from vil_app.paths import REPO_ROOT
-
-    return REPO_ROOT / "configs" / "learn.yaml"
-
-
-# =============================================================================================
-# Stage results
-# =============================================================================================
-@dataclass(frozen=True, eq=False)
-class Reconstruction:
-    """World-frame meshes and P_r clouds of the demo's source (t_g, t_T) and target (t_T)."""
-
-    source_mesh: trimesh.Trimesh
-    target_mesh: trimesh.Trimesh
-    source_points_tg: np.ndarray
-    source_points_tT: np.ndarray
-    target_points_tT: np.ndarray
-    seconds: float = 0.0
-    target_method: str = "mimo"
-    """How the target was completed: 'mimo' or 'template' (``pipeline.target_completion``)."""
-    T_world_canon_target: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
-    """The canonical target frame placed by the template fit (NaN: transferred with MIMO)."""
-
-    def save(self, d: Path) -> None:
-        self.source_mesh.export(d / "source_mesh.ply")
-        self.target_mesh.export(d / "target_mesh.ply")
-        atomic_save_npz(d / "points.npz", source_tg=self.source_points_tg, source_tT=self.source_points_tT,
-                        target_tT=self.target_points_tT, seconds=np.float64(self.seconds),
-                        target_method=np.array(self.target_method), T_world_canon_target=self.T_world_canon_target)
-
-    @classmethod
-    def load(cls, d: Path) -> Reconstruction:
-        with np.load(d / "points.npz") as z:
-            return cls(_load_mesh(d / "source_mesh.ply"), _load_mesh(d / "target_mesh.ply"),
-                       np.array(z["source_tg"]), np.array(z["source_tT"]), np.array(z["target_tT"]),
-                       float(z["seconds"]), str(z["target_method"]), np.array(z["T_world_canon_target"]))
-
-
-@dataclass(frozen=True, eq=False)
-class References:
-    """Reference descriptors of one demo.
-
-    ``T_world_robothand``: the retargeted demo grasp (world frame at t_g); ``grasp_descriptor``
-    (Q, D) its pose descriptor on the source P_r; ``T_world_keypoint`` the keypoint frame at t_T;
-    ``T_target_keypoint`` / ``T_source_keypoint`` the same frame transferred onto the canonical
-    target / source (MIMO); ``T_target_source_goal`` = T_target_keypoint inv(T_source_keypoint);
-    ``target_descriptors`` / ``source_descriptors`` (Q, D) of the keypoint queries on the demo;
-    ``T_world_canon_source`` the canonical source's frame registered on the demo source at t_g
-    (NaN with ``placement.method = keypoint``)."""
-
-    T_world_humanpalm: np.ndarray
-    T_world_robothand: np.ndarray
-    backoff: float
-    collision_free: bool
-    grasp_descriptor: np.ndarray
-    T_world_keypoint: np.ndarray
-    T_target_keypoint: np.ndarray
-    T_source_keypoint: np.ndarray
-    T_target_source_goal: np.ndarray
-    target_descriptors: np.ndarray
-    source_descriptors: np.ndarray
-    placement_losses: np.ndarray  # (2,) target, source transfer losses
-    T_world_canon_source: np.ndarray
-
-    def save(self, d: Path) -> None:
-        atomic_save_npz(d / "references.npz", **{f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)})
-
-    @classmethod
-    def load(cls, d: Path) -> References:
-        with np.load(d / "references.npz") as z:
-            kw = {f.name: np.array(z[f.name]) for f in dataclasses.fields(cls)}
-        kw["backoff"] = float(kw["backoff"])
-        kw["collision_free"] = bool(kw["collision_free"])
-        return cls(**kw)
-
-
-@dataclass(frozen=True, eq=False)
-class Fusion:
-    """The fused candidate set of all demos on the canonical source: ``poses`` (N, 4, 4)
-    ``T_canon_hand``, ``origin`` per pose ('discriminated' / 'transferred' / 'registered' / 'perturbed'),
-    ``demo`` index, ``similarity`` (negative mean L1 descriptor distance to that demo's grasp,
-    higher = more similar); ``candidate_distance`` (D, M): every candidate's distance to each
-    demo grasp; ``query_points`` (Q, 3) the hand-frame queries X_h; ``transfer_losses`` (D,)."""
-
-    poses: np.ndarray
-    origin: np.ndarray
-    demo: np.ndarray
-    similarity: np.ndarray
-    candidate_distance: np.ndarray
-    query_points: np.ndarray
-    transfer_losses: np.ndarray
-
-    def save(self, d: Path) -> None:
-        atomic_save_npz(d / "fusion.npz", poses=self.poses, origin=self.origin.astype("U16"), demo=self.demo,
-                        similarity=self.similarity, candidate_distance=self.candidate_distance,
-                        query_points=self.query_points, transfer_losses=self.transfer_losses)
-
-    @classmethod
-    def load(cls, d: Path) -> Fusion:
-        with np.load(d / "fusion.npz") as z:
-            return cls(np.array(z["poses"]), np.array(z["origin"]).astype(str), np.array(z["demo"]),
-                       np.array(z["similarity"]), np.array(z["candidate_distance"]), np.array(z["query_points"]),
-                       np.array(z["transfer_losses"]))
-
-
-@dataclass(frozen=True, eq=False)
-class TrialOutcomes:
-    """``success`` (N,), ``reason`` (N,) per simulated pose; ``traces`` of the recorded trials
-    (index -> SimTrace); ``tested`` (N,) whether the pose was simulated at all."""
-
-    success: np.ndarray
-    reason: np.ndarray
-    tested: np.ndarray
-    seconds: float
-    traces: dict[int, SimTrace] = field(default_factory=dict)
-
-    def save(self, d: Path) -> None:
-        arrays: dict[str, np.ndarray] = {"success": self.success, "reason": self.reason.astype("U40"),
-                                         "tested": self.tested, "seconds": np.float64(self.seconds),
-                                         "trace_ids": np.array(sorted(self.traces), dtype=np.int64)}
-        for i, tr in self.traces.items():
-            arrays[f"t{i}_times"] = tr.times
-            arrays[f"t{i}_palm"] = tr.T_world_palm
-            arrays[f"t{i}_obj"] = tr.T_world_obj
-        atomic_save_npz(d / "trials.npz", **arrays)
-
-    @classmethod
-    def load(cls, d: Path) -> TrialOutcomes:
-        with np.load(d / "trials.npz") as z:
-            traces = {int(i): SimTrace(np.array(z[f"t{i}_times"]), np.array(z[f"t{i}_palm"]), np.array(z[f"t{i}_obj"]),
-                                       np.zeros((0, 14)), {}, ()) for i in z["trace_ids"]}
-            return cls(np.array(z["success"]), np.array(z["reason"]).astype(str), np.array(z["tested"]),
-                       float(z["seconds"]), traces)
-
-    def counts(self) -> dict[str, int]:
-        r = self.reason[self.tested]
-        names, n = np.unique(r, return_counts=True)
-        return {str(a): int(b) for a, b in zip(names, n)}
-
-
-@dataclass(frozen=True, eq=False)
-class GmmStage:
-    gmm: RGMM
-    poses: np.ndarray  # the fitted grasps
-    indices: np.ndarray  # into the fused set
-
-    def save(self, d: Path) -> None:
-        self.gmm.save(d / "gmm.npz")
-        atomic_save_npz(d / "fitted.npz", poses=self.poses, indices=self.indices)
-
-    @classmethod
-    def load(cls, d: Path) -> GmmStage:
-        with np.load(d / "fitted.npz") as z:
-            return cls(RGMM.load(d / "gmm.npz"), np.array(z["poses"]), np.array(z["indices"]))
-
-
-@dataclass(frozen=True, eq=False)
-class LearnResult:
-    """What ``learn`` returns: the skill, where it was written, per-stage records."""
-
-    skill: Skill
-    skill_dir: Path
-    rrd_path: Path
-    records: list[StageRecord]
-    seconds: float
-
-
-def _load_mesh(p: Path) -> trimesh.Trimesh:
-    m = trimesh.load(p, force="mesh", process=False)
-    return trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.faces), process=False)
-
-
-def _save_candidates(c: GraspCandidates, d: Path) -> None:
-    atomic_save_npz(d / "candidates.npz", poses=c.poses, scores=c.scores, contacts=c.contacts, widths=c.widths,
-                    n_valid=np.int64(c.n_valid), n_tried=np.int64(c.n_tried), thumb_preshape=np.float64(c.thumb_preshape))
-
-
-def _load_candidates(d: Path) -> GraspCandidates:
-    with np.load(d / "candidates.npz") as z:
-        return GraspCandidates(np.array(z["poses"]), np.array(z["scores"]), np.array(z["contacts"]),
-                               np.array(z["widths"]), int(z["n_valid"]), int(z["n_tried"]), float(z["thumb_preshape"]))
 
 
 # =============================================================================================
