@@ -126,7 +126,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
         cats = cats[:1]
     mise = MiseConfig()
     results: dict[str, Any] = {"settings": {"instances_per_split": n_inst, "seed": seed, "quick": quick,
-                                            "mise": {"resolution_0": mise.resolution_0, "upsampling_steps": mise.upsampling_steps},
+                                            "mise": {"resolution_0": mise.resolution_0, "upsampling_steps": mise.upsampling_steps,
+                                                     "threshold": mise.threshold or "each model's calibrated one"},
                                             "pos_tol_m": POS_TOL_M, "ang_tol_deg": ANG_TOL_DEG},
                                "per_category": {}}
     X = box_queries(np.array([0.02, 0.02, 0.03]), 100, seed)
@@ -206,6 +207,7 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 8) -> dict[str, Any
             summary.update(query_speed(f, ref_pts))
             summary["descriptor_dim"] = f.descriptor_dim
             summary["train_time_s"] = f.meta.get("train_time_s")
+            summary["occupancy_threshold"] = f.threshold if mise.threshold is None else mise.threshold
             out_cat[v] = summary
         results["per_category"][cat_name] = out_cat
 

@@ -1,4 +1,4 @@
-"""``vil-app train-mimo`` and ``vil-app mimo show|reconstruct``."""
+"""``vil-app train-mimo`` and ``vil-app mimo calibrate|show|reconstruct``."""
 
 from __future__ import annotations
 
@@ -34,11 +34,44 @@ def register(app: typer.Typer) -> None:
             if ship:
                 cmd = (f"vil-app train-mimo --category {category} --variant {variant}"
                        + (f" --config {config}" if config else "") + " --ship")
-                typer.echo(f"shipped {export_weights(run_dir, command=cmd)}")
+                shipped = export_weights(run_dir, command=cmd)
+                from vil_app.mimo.calibrate import calibrate_weights
+
+                cal = calibrate_weights(shipped, write=True)
+                typer.echo(f"shipped {shipped} (occupancy threshold {cal.threshold:.2f})")
         if distributed:
             import torch.distributed as dist
 
             dist.destroy_process_group()
+
+    @mimo_app.command("calibrate")
+    def calibrate(
+        category: str = typer.Option(..., help="Object category of a shipped model."),
+        variant: str = typer.Option("mimo4", help="ndf | mimo3 | mimo4"),
+        views: int = typer.Option(3, help="Partial views per validation instance."),
+        write: bool = typer.Option(False, help="Store the threshold in the shipped weights and model card."),
+    ) -> None:
+        """Choose the occupancy threshold of reconstructions on the model's validation instances."""
+        from rich.console import Console
+        from rich.table import Table
+
+        from vil_app.errors import VilError
+        from vil_app.mimo.calibrate import CalibrationConfig, calibrate_weights
+        from vil_app.mimo.field import weights_path
+
+        path = weights_path(category, variant)
+        if not path.is_file():
+            raise VilError(f"no shipped MIMO weights {path.name}")
+        cal = calibrate_weights(path, CalibrationConfig(views=views), write=write)
+        table = Table(title=f"{category}/{variant}: IoU of occupancy >= t, {views} partial views of each of "
+                            f"{len(cal.instances)} validation instances")
+        table.add_column("threshold")
+        table.add_column("IoU")
+        for t, v in cal.iou.items():
+            table.add_row(f"{t:.2f}" + (" (chosen)" if t == cal.threshold else ""), f"{v:.3f}")
+        Console().print(table)
+        if write:
+            typer.echo(f"wrote occupancy threshold {cal.threshold:.2f} into {path}")
 
     @mimo_app.command("show")
     def show(

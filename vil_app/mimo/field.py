@@ -7,6 +7,8 @@ independent of where the object is and, by the Vector-Neuron construction, of ho
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,7 +39,9 @@ class MiseConfig:
 
     resolution_0: int = 16  # coarse grid cells per axis
     upsampling_steps: int = 2  # each doubles the resolution near the surface
-    threshold: float = 0.5  # occupancy probability of the surface
+    threshold: float | None = None
+    """Occupancy probability of the surface; None: the model's own, calibrated on its validation
+    instances (``vil_app.mimo.calibrate``; 0.5 for a model without one)."""
     box_scale: float = 1.6  # half-size of the cube = box_scale x the cloud radius
     chunk: int = 65536
 
@@ -58,6 +62,8 @@ class MimoField:
         self.scale = float(net.cfg.scale)
         self.meta = meta or {}
         self.n_points = n_points
+        self.threshold = float(self.meta.get("occupancy_threshold", 0.5))
+        """Occupancy level of the surface that reconstructions use by default."""
         # the encoder runs in float64: mean pooling of centred features cancels, and float32
         # round-off there (~1e-5) is what would dominate the equivariance error
         import copy
@@ -133,6 +139,8 @@ class MimoField:
         from vil_app.mimo.reconstruct import extract_mesh
 
         lat = latent or self.encode(points)
+        if mise.threshold is None:
+            mise = dataclasses.replace(mise, threshold=self.threshold)
         return extract_mesh(lambda x: self.occupancy(lat, x, mise.chunk), lat.centre,
                             mise.box_scale * lat.radius, mise)
 
