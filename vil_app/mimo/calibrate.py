@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from vil_app.mimo.field import MimoField
 
 THRESHOLD_KEY = "occupancy_threshold"
+VALIDATION_IOU_KEY = "occupancy_validation_iou"  # the IoU at that threshold: how far to trust the field
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,7 @@ def calibrate_weights(path: Path, cfg: CalibrationConfig = CalibrationConfig(), 
     if write:
         ck.setdefault("meta", {})[THRESHOLD_KEY] = cal.threshold
         ck["meta"]["occupancy_threshold_iou"] = {str(k): round(v, 4) for k, v in cal.iou.items()}
+        ck["meta"][VALIDATION_IOU_KEY] = round(cal.iou[cal.threshold], 4)
         with atomic_path(path) as tmp:
             torch.save(ck, tmp)
         card = path.with_suffix(".md")

@@ -8,7 +8,6 @@ independent of where the object is and, by the Vector-Neuron construction, of ho
 from __future__ import annotations
 
 import dataclasses
-
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,6 +63,9 @@ class MimoField:
         self.n_points = n_points
         self.threshold = float(self.meta.get("occupancy_threshold", 0.5))
         """Occupancy level of the surface that reconstructions use by default."""
+        iou = self.meta.get("occupancy_validation_iou")
+        self.validation_iou: float | None = None if iou is None else float(iou)
+        """IoU of the occupancy at ``threshold`` on the model's validation views (None: not calibrated)."""
         # the encoder runs in float64: mean pooling of centred features cancels, and float32
         # round-off there (~1e-5) is what would dominate the equivariance error
         import copy

@@ -27,6 +27,11 @@ class TargetCompletionConfig:
     template: the canonical shape fitted to the view."""
     max_unexplained_m: float = 0.015
     """auto: the seen points' mean distance to the MIMO surface above which it is not used."""
+    min_field_iou: float = 0.4
+    """auto: a field whose calibrated validation IoU (``MimoField.validation_iou``) is below this
+    is not used; its reconstruction can cover the seen points and still be the wrong shape (the
+    container field, IoU 0.31 on its validation views, turned place_mug's learned relation from
+    the template's upright mug to one lying 60-90 deg over in 9 of 14 learn trials)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,7 +57,8 @@ def complete_target(field, canonical_points: np.ndarray, seen: np.ndarray, table
     from vil_app.perception.template import fit_upright_template
 
     unexplained = float("nan")
-    if cfg.mode != "template":
+    trusted = getattr(field, "validation_iou", None) is None or field.validation_iou >= cfg.min_field_iou
+    if cfg.mode == "mimo" or (cfg.mode == "auto" and trusted):
         try:
             mesh = field.reconstruct(seen) if mise is None else field.reconstruct(seen, mise)
             pts = np.asarray(trimesh.sample.sample_surface(mesh, n_points, seed=seed)[0])
