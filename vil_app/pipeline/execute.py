@@ -444,11 +444,11 @@ class Executor:
         """The source reconstructed by MIMO, the target completed (MIMO or the fitted canonical
         shape, ``target_completion``), each sampled to ``completion_points``."""
         cfg = self.cfg
-        mesh = self.source_field.reconstruct(seen.source)
+        mesh = self.source_field.reconstruct(seen.source, cfg.reconstruction)
         cloud = np.asarray(trimesh.sample.sample_surface(mesh, cfg.completion_points, seed=index)[0])
         target = complete_target(self.target_field, self.skill.placement.target_cloud, seen.target,
                                  seen.table.normal, seen.table.offset, cfg.completion_points, index + 1,
-                                 cfg.target_completion)
+                                 cfg.target_completion, cfg.reconstruction)
         report.metrics["target_completion"] = target.method
         if self.rec is not None:
             from vil_app.viz.core import log_points

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from vil_app.mimo.field import MiseConfig
 from vil_app.motion.approach import ApproachConfig
 from vil_app.motion.arm_collision import ArmCheckConfig
 from vil_app.perception.single_view import HeldObjectConfig
@@ -181,6 +182,12 @@ class ExecuteConfig:
     register_frames: bool = True
     """Refine the object-frame transfers by ICP onto the completed and observed clouds."""
     completion_points: int = 1500
+    reconstruction: MiseConfig = field(default_factory=lambda: MiseConfig(threshold=0.5))
+    """MISE settings of the source's reconstruction and the target's completion; the surface is
+    at 0.5, not at each model's calibrated IoU-best threshold (``vil_app.mimo.calibrate``; mug
+    0.40): measured on pour_mug and place_mug, seed 0, 6 trials each, the calibrated threshold gave
+    G / R 0.50 / 0.50 and 0.83 / 0.33 against 0.83 / 0.67 and 0.83 / 0.67, grasp checks on the
+    fuller mug holding grasps the true mug then dropped in transport. None: the calibrated one."""
     target_completion: TargetCompletionConfig = field(default_factory=TargetCompletionConfig)
     """How the target is completed: MIMO, or the canonical shape fitted where MIMO fails."""
     record_every_steps: int = 20

@@ -23,7 +23,12 @@ class ReconstructionConfig:
     """MIMO shape completion of the demo clouds."""
 
     n_points: int = 1500  # points sampled on each reconstruction (P_r) and on the canonical objects
-    mise: MiseConfig = field(default_factory=MiseConfig)
+    mise: MiseConfig = field(default_factory=lambda: MiseConfig(threshold=0.5))
+    """The demo's source and target are reconstructed as the robot's view is at execution (see
+    ``ExecuteConfig.reconstruction``): at 0.5, not at each model's calibrated IoU-best threshold (``vil_app.mimo.calibrate``; mug
+    0.40): measured on pour_mug and place_mug, seed 0, 6 trials each, the calibrated threshold gave
+    G / R 0.50 / 0.50 and 0.83 / 0.33 against 0.83 / 0.67 and 0.83 / 0.67, grasp checks on the
+    fuller mug holding grasps the true mug then dropped in transport. None: the calibrated one."""
     target: TargetCompletionConfig = field(default_factory=TargetCompletionConfig)
     """The target: MIMO, or its category's canonical shape fitted to the view where MIMO fails
     (``pipeline.target_completion``; the same rule as execute's)."""
