@@ -43,3 +43,25 @@ def test_written_threshold_is_what_reconstruction_uses(tmp_path: Path) -> None:
     other = f.reconstruct(pts, MiseConfig(threshold=0.9 if cal.threshold < 0.6 else 0.2))
     assert np.allclose(default.vertices, same.vertices)
     assert abs(other.volume - default.volume) > 1e-3 * default.volume
+
+
+def test_reconstruct_command_uses_the_calibrated_threshold_unless_told(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    pts = np.asarray(trimesh.creation.cylinder(radius=0.035, height=0.2).sample(600, seed=1)) + [0.5, 0.0, 0.2]
+    np.save(tmp_path / "cloud.npy", pts)
+    f = load_field_file(weights_path("bottle", "mimo4"))
+
+    def run(*extra: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "vil_app.cli", "mimo", "reconstruct", str(tmp_path / "cloud.npy"),
+                               "--category", "bottle", "--out", str(tmp_path / "m.ply"), *extra],
+                              check=False, capture_output=True, text=True, timeout=180)
+
+    r = run()
+    assert r.returncode == 0, r.stderr
+    assert f"occupancy threshold {f.threshold:.2f}" in r.stdout
+    assert trimesh.load(tmp_path / "m.ply").is_watertight
+    bad = run("--threshold", "1.5")
+    assert bad.returncode != 0 and "--threshold must be an occupancy probability" in bad.stderr
+    assert "Traceback" not in bad.stderr

@@ -92,6 +92,8 @@ def register(app: typer.Typer) -> None:
         category: str = typer.Option(..., help="Object category of the cloud."),
         variant: str = typer.Option("mimo4"),
         out: Path = typer.Option(Path("reconstruction.ply"), help="Output mesh (.ply/.obj/.stl)."),
+        threshold: float = typer.Option(None, help="Occupancy level of the surface (default: the model's "
+                                                   "calibrated one; learn and execute use 0.5)."),
     ) -> None:
         """Reconstruct a watertight mesh from a (partial) point cloud."""
         import numpy as np
@@ -108,7 +110,13 @@ def register(app: typer.Typer) -> None:
             import trimesh
 
             pts = np.asarray(trimesh.load(points).vertices)
-        mesh = load_mimo(category, variant).reconstruct(pts)
+        from vil_app.mimo.field import MiseConfig
+
+        if threshold is not None and not 0.0 < threshold < 1.0:
+            raise VilError(f"--threshold must be an occupancy probability in (0, 1), got {threshold}")
+        field = load_mimo(category, variant)
+        mesh = field.reconstruct(pts, MiseConfig(threshold=threshold))
+        typer.echo(f"occupancy threshold {field.threshold if threshold is None else threshold:.2f}")
         with atomic_path(out) as tmp:
             mesh.export(tmp, file_type=out.suffix.lstrip("."))
         typer.echo(f"{out}: {len(mesh.vertices)} vertices, watertight={mesh.is_watertight}")
