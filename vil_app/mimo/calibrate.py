@@ -19,14 +19,10 @@ import torch
 
 from vil_app.errors import VilError
 from vil_app.io import atomic_path, atomic_write_text
+from vil_app.mimo.field import THRESHOLD_KEY, VALIDATION_IOU_KEY, MimoField, load_field_file
 
 if TYPE_CHECKING:
     import trimesh
-
-    from vil_app.mimo.field import MimoField
-
-THRESHOLD_KEY = "occupancy_threshold"
-VALIDATION_IOU_KEY = "occupancy_validation_iou"  # the IoU at that threshold: how far to trust the field
 
 
 @dataclass(frozen=True)
@@ -71,8 +67,6 @@ def calibrate_threshold(f: MimoField, n_instances: int, n_val: int,
     cat = get_category(f.category)
     idx = tuple(range(n_instances - n_val, n_instances))
     ts = np.asarray(cfg.thresholds, dtype=np.float64)
-    inter = np.zeros(len(ts))
-    union = np.zeros(len(ts))
     scores: list[np.ndarray] = []
     for i in idx:
         inst = cat.sample("train", i)
@@ -96,8 +90,6 @@ def calibrate_threshold(f: MimoField, n_instances: int, n_val: int,
             pred = occ[None, :] >= ts[:, None]
             i_v = (pred & inside[None]).sum(axis=1)
             u_v = (pred | inside[None]).sum(axis=1)
-            inter += i_v
-            union += u_v
             scores.append(i_v / np.maximum(u_v, 1))
     if not scores:
         raise VilError(f"no usable partial view of the {f.category} validation instances")
@@ -109,12 +101,9 @@ def calibrate_threshold(f: MimoField, n_instances: int, n_val: int,
 def calibrate_weights(path: Path, cfg: CalibrationConfig = CalibrationConfig(), write: bool = False) -> Calibration:
     """Calibrate the model in ``path`` (a shipped ``.pt``); with ``write`` the threshold goes into
     its ``meta`` (and a line into its model card beside it)."""
-    from vil_app.mimo.field import load_field_file
-
     path = Path(path)
     ck = torch.load(path, map_location="cpu", weights_only=False)
     f = load_field_file(path)
-    f.threshold = 0.5  # occupancy itself does not depend on it; reset so the result is the calibration's
     data = ck["config"]["data"]
     cal = calibrate_threshold(f, int(data["n_instances"]), int(data["n_val"]), cfg)
     if write:

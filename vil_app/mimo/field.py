@@ -21,6 +21,8 @@ from vil_app.mimo.model import Code, MimoNet, ModelConfig
 from vil_app.paths import WEIGHTS_DIR
 
 MIMO_WEIGHTS_DIR = WEIGHTS_DIR / "mimo"
+THRESHOLD_KEY = "occupancy_threshold"  # in a weight file's meta: the calibrated surface level
+VALIDATION_IOU_KEY = "occupancy_validation_iou"  # the IoU at that level: how far to trust the field
 
 
 @dataclass(frozen=True)
@@ -61,9 +63,9 @@ class MimoField:
         self.scale = float(net.cfg.scale)
         self.meta = meta or {}
         self.n_points = n_points
-        self.threshold = float(self.meta.get("occupancy_threshold", 0.5))
+        self.threshold = float(self.meta.get(THRESHOLD_KEY, 0.5))
         """Occupancy level of the surface that reconstructions use by default."""
-        iou = self.meta.get("occupancy_validation_iou")
+        iou = self.meta.get(VALIDATION_IOU_KEY)
         self.validation_iou: float | None = None if iou is None else float(iou)
         """IoU of the occupancy at ``threshold`` on the model's validation views (None: not calibrated)."""
         # the encoder runs in float64: mean pooling of centred features cancels, and float32
