@@ -1,17 +1,17 @@
 """``--scene demo``: the demo's reconstructed objects on the robot's table, laid out as in the video.
 
-The skill directory holds what ``vil-app learn`` keeps for it: the perception stage (a real
-``perceive`` run on a tiny synthetic demo) and the reconstruction stage (``reconstruct_demo``
-with a real, untrained MIMO network), saved by their own ``save`` methods in learn's layout, and
-a ``skill.yaml`` with the keys ``demo_trial_scene`` reads. A second skill swaps in the demo's
-true meshes at their true poses as the "reconstruction", so the layout can be compared with the
-ground truth exactly.
+The skill directory is a copy of the one ``vil-app learn`` wrote for the tiny synthetic demo
+(tests/pipeline/conftest.py: real perception, real untrained MIMO networks), its reconstruction
+stage redone by ``reconstruct_demo`` with MIMO for both objects (no target template).
+A second skill swaps in the demo's true meshes at their true poses as the "reconstruction", so
+the layout can be compared with the ground truth exactly.
 """
 
 from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -21,8 +21,12 @@ import yaml
 
 from vil_app.errors import VilError
 from vil_app.pipeline.demo_scene import DemoLayout, demo_layout, demo_stage_paths, demo_trial_scene
+from vil_app.pipeline.learn import LearnResult
 from vil_app.pipeline.trial_scene import TrialSceneConfig
 from vil_app.sim.robot_sim import RobotSceneConfig
+
+if TYPE_CHECKING:
+    from conftest import TinyWorld  # tests/pipeline/conftest.py
 
 CFG = TrialSceneConfig()
 TABLE = RobotSceneConfig()
@@ -44,27 +48,24 @@ def _write_skill_yaml(skill: Path, demo: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from vil_app.demo.format import load_demo
-    from vil_app.demo.synth import SynthConfig, generate_demo
+def world(tiny: TinyWorld, tiny_learned: LearnResult, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("demo_scene")
+    demo = tiny.demo
+    skill = root / "skill"
+    shutil.copytree(tiny_learned.skill_dir, skill)  # the learn tests rerun learn in the original
+    # learn's perception stage; the reconstruction redone without the target template, so that
+    # the untrained blobs reach below the table and the layout has to cut them there
     from vil_app.mimo.field import MiseConfig
-    from vil_app.perception.config import PerceptionConfig
-    from vil_app.perception.stage import perceive
+    from vil_app.perception.demonstration import Demonstration
     from vil_app.pipeline.learn import reconstruct_demo
     from vil_app.pipeline.learn_config import ReconstructionConfig
 
-    root = tmp_path_factory.mktemp("demo_scene")
-    demo = generate_demo(SynthConfig(task="pour_mug", seed=1, resolution="320x288", speed=3.0, rrd=False),
-                         root / "pour_mug").path
-    dem = perceive(load_demo(demo), PerceptionConfig())
-    skill = root / "skill"
     perc, recon = demo_stage_paths(skill, 0)
-    dem.save(perc)
     fields = [_untrained_field(c) for c in ("mug", "bowl")]
-    rec = reconstruct_demo(dem, fields[0], fields[1], ReconstructionConfig(n_points=300, mise=MiseConfig(resolution_0=8)), 0)
-    recon.mkdir(parents=True)
-    rec.save(recon)
-    _write_skill_yaml(skill, demo)
+    shutil.rmtree(recon)
+    recon.mkdir()
+    reconstruct_demo(Demonstration.load(perc), fields[0], fields[1],
+                     ReconstructionConfig(n_points=300, mise=MiseConfig(resolution_0=8)), 0).save(recon)
 
     # the same skill with the true meshes at their true poses (frame 0) as the reconstruction
     from vil_app.demo.ground_truth import load_ground_truth
@@ -281,35 +282,12 @@ def test_overlapping_reconstructions_are_refused(world: dict[str, Path]) -> None
         demo_trial_scene(bad)
 
 
-# tiny learn settings (as tests/pipeline/test_learn.py uses)
-_TINY_LEARN = [
-    "candidates.n_candidates=40", "discriminate.top_k=12", "discriminate.n_starts=4", "discriminate.iters=20",
-    "discriminate.n_perturb=2", "discriminate.n_closing_queries=32", "placement.n_starts=2", "placement.iters=10",
-    "placement.n_queries=64", "sim.record_trials=1", "sim.relevance=grasp",
-    "reconstruction.mise.resolution_0=8", "reconstruction.n_points=500", "gmm.k_max=2", "gmm.n_init=2",
-]
-
-
 @pytest.mark.slow
-def test_on_a_skill_written_by_learn(world: dict[str, Path]) -> None:
-    """The whole chain: `learn` writes the skill (its stage caches moved inside), then the demo scene."""
-    from vil_app.config import load_config, to_dict
-    from vil_app.mimo.model import MimoNet
-    from vil_app.mimo.train import resolve_config
-    from vil_app.pipeline.learn import LearnConfig, learn
-
-    weights = world["root"] / "learn_weights"
-    weights.mkdir()
-    for c in ("mug", "bowl"):
-        tc = resolve_config(c, "mimo4", None)
-        torch.manual_seed(0)
-        torch.save({"config": to_dict(tc), "state": MimoNet(tc.model).state_dict(), "meta": {}},
-                   weights / f"{c}_mimo4.pt")
-    cfg = load_config(LearnConfig, None, [f"mimo_weights_dir={weights}", *_TINY_LEARN])
-    res = learn([world["demo"]], cfg, world["root"] / "learned")
-    sc = demo_trial_scene(res.skill_dir)
+def test_on_a_skill_written_by_learn(tiny: TinyWorld, tiny_learned: LearnResult) -> None:
+    """The whole chain: `learn` wrote the skill (its stage caches inside), then the demo scene."""
+    sc = demo_trial_scene(tiny_learned.skill_dir)
     lay = DemoLayout(sc.source, sc.target, np.eye(4), np.eye(4), np.eye(4), sc.T_world_source, sc.T_world_target)
     _check_on_table(lay)
-    assert sc.notes["demo"] == str(world["demo"])
+    assert sc.notes["demo"] == str(tiny.demo)
     x0, x1, y0, y1 = CFG.source_region
     assert x0 <= sc.T_world_source[0, 3] <= x1 and y0 <= sc.T_world_source[1, 3] <= y1

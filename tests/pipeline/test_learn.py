@@ -1,8 +1,8 @@
 """`vil-app learn` on tiny settings: every stage, caching / force, determinism, few-shot, the
 skill directory, learn.rrd, bad input.
 
-MIMO weights: a real (untrained, seeded) MIMO network per category written in the shipped
-checkpoint format into a temporary weights folder; the shipped weights are not needed.
+The demo, the untrained (seeded) MIMO weights and the first learn come from tests/pipeline/
+conftest.py (``tiny``, ``tiny_learned``); the shipped weights are not needed.
 """
 
 from __future__ import annotations
@@ -11,75 +11,34 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
-import torch
 
-from vil_app.config import load_config, to_dict
 from vil_app.errors import VilError
-from vil_app.mimo.dataset import DataConfig
-from vil_app.mimo.model import MimoNet, ModelConfig
-from vil_app.mimo.train import TrainConfig
 from vil_app.pipeline.learn import LearnConfig, LearnResult, learn
 from vil_app.pipeline.skill import Skill
 
-TINY = [
-    "candidates.n_candidates=40", "discriminate.top_k=12", "discriminate.n_starts=4", "discriminate.iters=20",
-    "discriminate.n_perturb=2", "discriminate.n_closing_queries=32", "placement.n_starts=2", "placement.iters=10",
-    "placement.n_queries=64", "sim.record_trials=2", "sim.relevance=grasp",
-    "reconstruction.mise.resolution_0=8", "reconstruction.n_points=500", "gmm.k_max=2", "gmm.n_init=2",
-]
-
-
-def write_untrained_weights(folder: Path, category: str, seed: int = 0) -> Path:
-    torch.manual_seed(seed)
-    net = MimoNet(ModelConfig())
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{category}_mimo4.pt"
-    torch.save({"config": to_dict(TrainConfig(data=DataConfig(category=category))),
-                "state": net.state_dict(), "meta": {}}, path)
-    return path
-
-
-def tiny_config(weights: Path, *extra: str) -> LearnConfig:
-    return load_config(LearnConfig, None, [f"mimo_weights_dir={weights}", *TINY, *extra])
-
-
-@pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from vil_app.demo.synth import SynthConfig, generate_demo
-
-    root = tmp_path_factory.mktemp("learn")
-    w = root / "weights"
-    for c in ("mug", "bowl"):
-        write_untrained_weights(w, c)
-    demo = generate_demo(SynthConfig(task="pour_mug", seed=1, resolution="320x288", speed=3.0, rrd=False),
-                         root / "pour_mug").path
-    return {"root": root, "weights": w, "demo": demo}
-
-
-@pytest.fixture(scope="module")
-def first(world: dict[str, Path]) -> LearnResult:
-    return learn([world["demo"]], tiny_config(world["weights"]), world["root"] / "skill")
-
+if TYPE_CHECKING:
+    from conftest import TinyWorld  # tests/pipeline/conftest.py
 
 def _names(res: LearnResult) -> list[str]:
     return [r.name for r in res.records]
 
 
 @pytest.mark.slow
-def test_every_stage_runs_and_skill_round_trips(first: LearnResult) -> None:
-    assert _names(first) == ["perception_0", "reconstruction_0", "references_0", "candidates", "fusion",
+def test_every_stage_runs_and_skill_round_trips(tiny_learned: LearnResult) -> None:
+    assert _names(tiny_learned) == ["perception_0", "reconstruction_0", "references_0", "candidates", "fusion",
                              "grasp_trials", "robust_trials", "gmm"]
-    assert not any(r.cached for r in first.records)
-    d = first.skill_dir
+    assert not any(r.cached for r in tiny_learned.records)
+    d = tiny_learned.skill_dir
     for f in ("skill.yaml", "gmm.npz", "grasps.npz", "placement.npz", "primitive.npz", "learn.rrd", "learn_config.yaml"):
         assert (d / f).is_file(), f
     sk = Skill.load(d)
     assert (sk.task, sk.kind, sk.source_category, sk.target_category) == ("pour_mug", "pour", "mug", "bowl")
-    assert np.array_equal(sk.gmm.means, first.skill.gmm.means)
-    assert np.array_equal(sk.gmm.covariances, first.skill.gmm.covariances)
+    assert np.array_equal(sk.gmm.means, tiny_learned.skill.gmm.means)
+    assert np.array_equal(sk.gmm.covariances, tiny_learned.skill.gmm.covariances)
     assert sk.grasps.shape[1:] == (4, 4) and len(sk.grasps) == sk.gmm.n_samples >= 2
     assert sk.placement.query_points.shape == (64, 3)
     assert sk.placement.target_descriptors.shape[0] == 64
@@ -94,17 +53,17 @@ def test_every_stage_runs_and_skill_round_trips(first: LearnResult) -> None:
     s = sk.sample_grasps(20, np.random.default_rng(0))
     assert s.shape == (20, 4, 4) and np.allclose(np.linalg.det(s[:, :3, :3]), 1.0)
     # the fused set holds both strategies and every success is in the GMM data
-    fused = first.records[4].summary
+    fused = tiny_learned.records[4].summary
     assert fused["discriminated"] > 0 and fused["transferred"] == 1 and fused["registered"] == 1
     # the primitive starts where the demo's hand starts
     assert sk.primitive.n_demos == 1
 
 
 @pytest.mark.slow
-def test_recording_has_every_stage(first: LearnResult) -> None:
+def test_recording_has_every_stage(tiny_learned: LearnResult) -> None:
     from vil_app.viz.core import read_entity_paths
 
-    paths = read_entity_paths(first.rrd_path)
+    paths = read_entity_paths(tiny_learned.rrd_path)
     need = ["/demo/camera/rgb", "/demo/camera/masks", "/demo/hand", "/demo/objects/source/cloud",
             "/mimo/demo_0/source_mesh", "/mimo/demo_0/target_mesh", "/mimo/demo_0/grasp/robot_hand",
             "/mimo/demo_0/registered_source/mesh",
@@ -117,30 +76,30 @@ def test_recording_has_every_stage(first: LearnResult) -> None:
 
 
 @pytest.mark.slow
-def test_cached_rerun_and_force_are_bit_identical(first: LearnResult, world: dict[str, Path]) -> None:
-    out = world["root"] / "skill"
-    again = learn([world["demo"]], tiny_config(world["weights"]), out)
+def test_cached_rerun_and_force_are_bit_identical(tiny_learned: LearnResult, tiny: TinyWorld) -> None:
+    out = tiny.root / "skill"
+    again = learn([tiny.demo], tiny.config(), out)
     assert all(r.cached for r in again.records)
     assert again.seconds < 30
     # a later stage's config changes: only that stage recomputes
-    changed = learn([world["demo"]], tiny_config(world["weights"], "gmm.n_init=3"), out)
+    changed = learn([tiny.demo], tiny.config("gmm.n_init=3"), out)
     assert [r.name for r in changed.records if not r.cached] == ["gmm"]
     # force: everything recomputed, same GMM to the bit
-    forced = learn([world["demo"]], tiny_config(world["weights"]), out, force=True)
+    forced = learn([tiny.demo], tiny.config(), out, force=True)
     assert not any(r.cached for r in forced.records)
     for a in ("weights", "means", "covariances"):
-        assert np.array_equal(getattr(forced.skill.gmm, a), getattr(first.skill.gmm, a)), a
+        assert np.array_equal(getattr(forced.skill.gmm, a), getattr(tiny_learned.skill.gmm, a)), a
 
 
 @pytest.mark.slow
-def test_few_shot_two_demos_one_skill(first: LearnResult, world: dict[str, Path]) -> None:
+def test_few_shot_two_demos_one_skill(tiny_learned: LearnResult, tiny: TinyWorld) -> None:
     from vil_app.demo.synth import SynthConfig, generate_demo
 
     demo2 = generate_demo(SynthConfig(task="pour_mug", seed=3, resolution="320x288", speed=3.0, rrd=False),
-                          world["root"] / "pour_mug_b").path
-    out = world["root"] / "skill_fewshot"
-    shutil.copytree(first.skill_dir, out)  # demo 0's stages are reused from the cache
-    res = learn([world["demo"], demo2], tiny_config(world["weights"]), out)
+                          tiny.root / "pour_mug_b").path
+    out = tiny.root / "skill_fewshot"
+    shutil.copytree(tiny_learned.skill_dir, out)  # demo 0's stages are reused from the cache
+    res = learn([tiny.demo, demo2], tiny.config(), out)
     cached = {r.name: r.cached for r in res.records}
     assert cached["perception_0"] and cached["reconstruction_0"] and cached["references_0"] and cached["candidates"]
     assert not cached["perception_1"] and not cached["fusion"]
@@ -160,26 +119,26 @@ def test_invalid_demo_dir_names_the_stage(tmp_path: Path) -> None:
     assert not (tmp_path / "out" / "skill.yaml").exists()
 
 
-def test_missing_mimo_weights(world: dict[str, Path], tmp_path: Path) -> None:
+def test_missing_mimo_weights(tiny: TinyWorld, tmp_path: Path) -> None:
     w = tmp_path / "w"
-    write_untrained_weights(w, "mug")  # the bowl (target) has none
+    tiny.write_untrained_weights(w, "mug")  # the bowl (target) has none
     with pytest.raises(VilError) as e:
-        learn([world["demo"]], tiny_config(w), tmp_path / "out")
+        learn([tiny.demo], tiny.config(weights=w), tmp_path / "out")
     assert e.value.stage == "reconstruction"
     assert "bowl" in str(e.value) and "train-mimo" in str(e.value)
     assert not (tmp_path / "out" / "skill.yaml").exists()
 
 
 @pytest.mark.slow
-def test_no_grasp_survives_keeps_caches_and_old_skill(first: LearnResult, world: dict[str, Path]) -> None:
-    out = world["root"] / "skill_fail"
-    shutil.copytree(first.skill_dir, out)
+def test_no_grasp_survives_keeps_caches_and_old_skill(tiny_learned: LearnResult, tiny: TinyWorld) -> None:
+    out = tiny.root / "skill_fail"
+    shutil.copytree(tiny_learned.skill_dir, out)
     before = (out / "skill.yaml").read_text()
     # the fingers do not close: every trial fails
-    cfg = tiny_config(world["weights"], "discriminate.top_k=3", "discriminate.n_perturb=0", "sim.grasp.squeeze=0.0",
+    cfg = tiny.config("discriminate.top_k=3", "discriminate.n_perturb=0", "sim.grasp.squeeze=0.0",
                       "sim.grasp.close_time=0.05", "sim.record_trials=0")
     with pytest.raises(VilError) as e:
-        learn([world["demo"]], cfg, out)
+        learn([tiny.demo], cfg, out)
     assert e.value.stage == "grasp_trials" and "no grasp survived" in str(e.value)
     assert (out / "skill.yaml").read_text() == before  # the earlier skill is untouched
     assert (out / "learn_failed.rrd").is_file()
@@ -189,30 +148,30 @@ def test_no_grasp_survives_keeps_caches_and_old_skill(first: LearnResult, world:
 
 
 @pytest.mark.slow
-def test_cli_summary_and_exit_code(first: LearnResult, world: dict[str, Path], tmp_path: Path) -> None:
+def test_cli_summary_and_exit_code(tiny_learned: LearnResult, tiny: TinyWorld, tmp_path: Path) -> None:
     empty = tmp_path / "empty.yaml"
     empty.write_text("{}\n")  # the LearnConfig defaults, as the fixture used
-    args = [sys.executable, "-m", "vil_app.cli", "learn", str(world["demo"]), "--out", str(first.skill_dir),
-            "--config", str(empty), "--set", f"mimo_weights_dir={world['weights']}"] + [x for o in TINY for x in ("--set", o)]
+    args = [sys.executable, "-m", "vil_app.cli", "learn", str(tiny.demo), "--out", str(tiny_learned.skill_dir),
+            "--config", str(empty), "--set", f"mimo_weights_dir={tiny.weights}"] + [x for o in tiny.overrides for x in ("--set", o)]
     p = subprocess.run(args, capture_output=True, text=True, timeout=300, check=False)
     assert p.returncode == 0, p.stderr
     assert "grasp_trials" in p.stdout and "yes" in p.stdout and " no " not in p.stdout  # every stage cached
-    assert f"vil-app view {first.skill_dir / 'learn.rrd'}" in p.stdout.replace("\n", "")
+    assert f"vil-app view {tiny_learned.skill_dir / 'learn.rrd'}" in p.stdout.replace("\n", "")
     bad = subprocess.run([sys.executable, "-m", "vil_app.cli", "learn", str(tmp_path / "nope")], capture_output=True,
                          text=True, timeout=120, check=False)
     assert bad.returncode == 2 and "error:" in bad.stderr
 
 
-def test_few_shot_demos_of_different_tasks_are_refused(world: dict[str, Path], tmp_path: Path) -> None:
+def test_few_shot_demos_of_different_tasks_are_refused(tiny: TinyWorld, tmp_path: Path) -> None:
     import yaml
 
     other = tmp_path / "place_demo"
-    shutil.copytree(world["demo"], other)
+    shutil.copytree(tiny.demo, other)
     t = yaml.safe_load((other / "task.yaml").read_text())
     t.update(task="place_mug", kind="place", target_category="container")
     (other / "task.yaml").write_text(yaml.safe_dump(t))
     with pytest.raises(VilError) as e:
-        learn([world["demo"], other], tiny_config(world["weights"]), tmp_path / "out")
+        learn([tiny.demo, other], tiny.config(), tmp_path / "out")
     assert e.value.stage == "demo" and "same task" in str(e.value)
 
 
@@ -233,17 +192,17 @@ def test_table_clearance_of_grasps_on_the_upright_canonical_object() -> None:
 
 
 @pytest.mark.slow
-def test_grasp_trials_go_in_rounds_most_demo_like_first(first: LearnResult, world: dict[str, Path]) -> None:
+def test_grasp_trials_go_in_rounds_most_demo_like_first(tiny_learned: LearnResult, tiny: TinyWorld) -> None:
     import dataclasses
 
     from vil_app.grasping.hand_model import load_hand
     from vil_app.objects import get_category
     from vil_app.pipeline.learn import Fusion, TrialOutcomes, _grasp_trials, trial_order
 
-    stages = first.skill_dir / "stages"
+    stages = tiny_learned.skill_dir / "stages"
     fus = Fusion.load(stages / "fusion")
     every = TrialOutcomes.load(stages / "grasp_trials")  # one round: every fused grasp tried
-    cfg = tiny_config(world["weights"], "sim.grasp_batch=2", "sim.min_grasp_successes=1", "sim.record_trials=0")
+    cfg = tiny.config("sim.grasp_batch=2", "sim.min_grasp_successes=1", "sim.record_trials=0")
     trial_cfg = dataclasses.replace(cfg.sim.grasp, side="right")
     hand = load_hand(side="right", thumb_preshape=trial_cfg.preshape_thumb)
     gt = _grasp_trials(get_category("mug").canonical(), fus, trial_cfg, cfg, cfg.seed, hand)
