@@ -98,9 +98,32 @@ def test_a_held_grasp_is_confirmed_by_more_shakes_and_a_miss_is_tried_once() -> 
     assert not miss.success and len(seeds) == 4
 
 
+def test_a_grasp_that_shoves_the_object_while_closing_is_not_counted_as_held() -> None:
+    """``max_closing_shift``: the capsule's side grasp 1.5 cm further along the palm's z pushes
+    the capsule about twice as far while the fingers close; both hold in the sim."""
+    from dataclasses import replace
+
+    from vil_app.pipeline.grasp_planning import _check_reason
+
+    table = 0.75
+    checker = MeshGraspChecker(_capsule_in_world(0.55, -0.2, table), LIGHT, "right", table)
+    T_world_base = make_T(t=[0.55, -0.2, table + 0.008])
+    centred = checker.check(T_world_base @ SIDE, 0)
+    shoving = checker.check(T_world_base @ SIDE @ make_T(t=[0.0, 0.0, -0.015]), 1)
+    assert centred.success and shoving.success
+    assert shoving.closing_translation > centred.closing_translation + 0.005
+    limit = 0.5 * (centred.closing_translation + shoving.closing_translation)
+    strict = replace(LIGHT, max_closing_shift=limit)
+    assert _check_reason(centred, strict) == "success"
+    assert _check_reason(shoving, strict) == "pushed_while_closing"
+    assert _check_reason(shoving, LIGHT) == "success"  # the default 5 cm lets it through
+    assert _check_reason(shoving, replace(LIGHT, max_closing_shift=None)) == "success"
+
+
 @pytest.mark.parametrize("override, field", [
     ("grasp_check.max_lift_shift=-0.01", "max_lift_shift"),
     ("grasp_check.confirmations=0", "confirmations"),
+    ("grasp_check.max_closing_shift=0", "max_closing_shift"),
     ("grasp_check.trial.turn_drift_translation=0", "turn_drift_translation"),
     ("grasp_check.trial.turn_drift_rotation_deg=-5", "turn_drift_rotation_deg"),
 ])

@@ -452,11 +452,19 @@ class GraspCheckConfig:
     fails a grasp that shifts 5 cm while lifting (``ExecuteConfig.max_grasp_drift_m``); the
     check's shift was within 1.5 cm of the robot's in 3 place_bottle trials. Seed 0, 6 trials
     each: place_bottle G 0.67 / R 0.67 -> 1.00 / 0.83, the other three tasks unchanged."""
+    max_closing_shift: float | None = 0.05
+    """A held grasp whose object the closing fingers pushed farther (m) is tried with the loose
+    lifts (None: never): it holds by shoving the reconstruction into place, and the true object,
+    of another shape, ends elsewhere. Of the 22 checked mug grasps the robot executed in
+    ``bench grasp-framework --trials 6`` at 6f6adb9 (place_mug and pour_mug; upright, without the
+    evaluator, arbitrary), the four pushed over 5 cm (5.7-6.9 cm) all failed (three
+    grasp_failed, one dropped_in_transport); those that succeeded had been pushed 4.6 cm at most."""
     trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
 
     def __post_init__(self) -> None:
         require_positive(self, "confirmations")
         require_positive(self, "max_lift_shift", allow_none=True)
+        require_positive(self, "max_closing_shift", allow_none=True)
 
 
 class MeshGraspChecker:
