@@ -102,9 +102,19 @@ class FloatingHand:
         self._float_idx = [self.articulation.get_active_joints().index(j) for j in self.float_joints]
         self.T_world_ref = np.eye(4)
 
+    @property
+    def T_world_ref(self) -> np.ndarray:
+        """The virtual joints' reference frame (the articulation's root)."""
+        return self._T_world_ref
+
+    @T_world_ref.setter
+    def T_world_ref(self, T: np.ndarray) -> None:
+        self._T_world_ref = np.asarray(T, dtype=np.float64)
+        self._T_ref_world = invert_T(self._T_world_ref)
+
     def reset(self, T_world_ref: np.ndarray, offset: np.ndarray | None = None) -> None:
         """Teleport: root at ``T_world_ref``, virtual joints at ``offset`` (6,), hand open."""
-        self.T_world_ref = np.asarray(T_world_ref, dtype=np.float64)
+        self.T_world_ref = T_world_ref
         self.articulation.set_root_pose(pose_from_T(self.T_world_ref))
         q = np.zeros(self.dof, dtype=np.float32)
         off = np.zeros(6) if offset is None else np.asarray(offset, dtype=np.float64)
@@ -130,12 +140,16 @@ class FloatingHand:
 
     def offset_for(self, T_world_hand: np.ndarray) -> np.ndarray:
         """Virtual-joint values that put the palm at ``T_world_hand`` (small rotations only:
-        x-y-z intrinsic angles of the reference-to-hand rotation)."""
-        from scipy.spatial.transform import Rotation
-
-        T_ref_hand = invert_T(self.T_world_ref) @ T_world_hand
-        rx, ry, rz = Rotation.from_matrix(T_ref_hand[:3, :3]).as_euler("XYZ")
-        return np.concatenate([T_ref_hand[:3, 3], [rx, ry, rz]])
+        x-y-z intrinsic angles of the reference-to-hand rotation, |ry| < 90 deg)."""
+        T_ref_hand = self._T_ref_world @ T_world_hand
+        R = T_ref_hand[:3, :3]
+        # R = Rx(a) Ry(b) Rz(c) in closed form: called at every physics step of a trial, where
+        # scipy's Rotation.from_matrix(...).as_euler("XYZ") took 0.2-0.8 ms (a third of a grasp
+        # check's time); the same angles to 2e-15 rad, the same float32 drive targets
+        a = np.arctan2(-R[1, 2], R[2, 2])
+        b = np.arcsin(np.clip(R[0, 2], -1.0, 1.0))
+        c = np.arctan2(-R[0, 1], R[0, 0])
+        return np.array([T_ref_hand[0, 3], T_ref_hand[1, 3], T_ref_hand[2, 3], a, b, c])
 
     def T_world_palm(self) -> np.ndarray:
         return T_from_pose(self.palm.entity_pose)
