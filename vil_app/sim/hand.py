@@ -144,8 +144,8 @@ class FloatingHand:
         T_ref_hand = self._T_ref_world @ T_world_hand
         R = T_ref_hand[:3, :3]
         # R = Rx(a) Ry(b) Rz(c) in closed form: called at every physics step of a trial, where
-        # scipy's Rotation.from_matrix(...).as_euler("XYZ") took 0.2-0.8 ms (a third of a grasp
-        # check's time); the same angles to 2e-15 rad, the same float32 drive targets
+        # scipy's Rotation.from_matrix(...).as_euler("XYZ") took 0.2-0.8 ms, about a quarter of a
+        # grasp check's CPU time; the same angles to 2e-15 rad (200k random rotations)
         a = np.arctan2(-R[1, 2], R[2, 2])
         b = np.arcsin(np.clip(R[0, 2], -1.0, 1.0))
         c = np.arctan2(-R[0, 1], R[0, 0])
