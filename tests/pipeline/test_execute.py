@@ -84,7 +84,8 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_same_seed_same_outcome(skill_dir: Path, tmp_path: Path) -> None:
-    cfg = load_config(ExecuteConfig, None, [*TINY_EXECUTE, "seed=3"])
+    # trial 1 alone (``first_trial``): a trial does not depend on the ones run before it
+    cfg = load_config(ExecuteConfig, None, [*TINY_EXECUTE, "seed=3", "first_trial=1"])
     old = torch.get_num_threads()
     try:  # the process's own thread count must not matter (float sums depend on it)
         torch.set_num_threads(1)
@@ -93,6 +94,7 @@ def test_same_seed_same_outcome(skill_dir: Path, tmp_path: Path) -> None:
         b = run_execute(skill_dir, cfg, tmp_path / "b", progress=False).trials[0]
     finally:
         torch.set_num_threads(old)
+    assert a.index == b.index == 1
     assert (a.grasp_success, a.rearrange_success, a.reason) == (b.grasp_success, b.rearrange_success, b.reason)
     # torch's thread count is pinned per trial: the chosen grasp (and its loss) is the same too
     assert a.metrics.get("grasp_descriptor_loss") == b.metrics.get("grasp_descriptor_loss")
@@ -154,6 +156,13 @@ def test_unknown_robot_and_missing_skill(tmp_path: Path) -> None:
                         str(tmp_path / "no_skill")], check=False, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "armar-de-sim" in r.stderr  # the known robots are listed
+
+
+def test_trial_range_is_checked_before_anything_runs() -> None:
+    with pytest.raises(VilError, match="first_trial must be >= 0"):
+        load_config(ExecuteConfig, None, ["first_trial=-1"])
+    with pytest.raises(VilError, match="trials must be > 0"):
+        load_config(ExecuteConfig, None, ["trials=0"])
 
 
 def test_unknown_start_pose_is_refused_before_anything_is_written(tmp_path: Path) -> None:

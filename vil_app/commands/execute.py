@@ -13,6 +13,7 @@ def register(app: typer.Typer) -> None:
         robot: str = typer.Option("armar-de-sim", help="Robot to execute with (registry name)."),
         skill: Path = typer.Option(Path("skills/pour_mug"), help="Skill directory written by `vil-app learn`."),
         trials: int = typer.Option(3, min=1, help="Number of trials, each with fresh objects."),
+        first_trial: int = typer.Option(0, min=0, help="Index of the first trial (trial i is the same in any run of the seed)."),
         seed: int = typer.Option(0, help="Seed: the same seed gives the same trials and outcomes."),
         pose: str = typer.Option("upright", help="upright (random yaw) or arbitrary (random orientation, settled by physics)."),
         split: str = typer.Option("test", help="Object split for novel instances: test or ood."),
@@ -30,7 +31,7 @@ def register(app: typer.Typer) -> None:
         from vil_app.config import load_config
         from vil_app.pipeline.execute import ExecuteConfig, run_execute
 
-        overrides = [f"robot={robot}", f"trials={trials}", f"seed={seed}", f"pose={pose}", f"split={split}",
+        overrides = [f"robot={robot}", f"trials={trials}", f"first_trial={first_trial}", f"seed={seed}", f"pose={pose}", f"split={split}",
                      f"scene={scene}", *(["use_evaluator=false"] if no_evaluator else []), *set_]
         cfg = load_config(ExecuteConfig, config, overrides)
         out_dir = out or Path("runs") / f"execute_{skill.name}"

@@ -698,7 +698,7 @@ class Executor:
 
 def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tuple[Path, ...] = (),
                 progress: bool = True) -> ExecuteReport:
-    """Run ``cfg.trials`` trials of the skill in ``skill_dir``; writes ``report.json``,
+    """Run ``cfg.trials`` trials (from index ``cfg.first_trial``) of the skill in ``skill_dir``; writes ``report.json``,
     ``config.yaml`` and ``execute.rrd`` into ``out_dir``."""
     from vil_app.pipeline.skill import Skill, check_candidate_counts
     from vil_app.robots import get_robot
@@ -723,7 +723,7 @@ def run_execute(skill_dir: Path, cfg: ExecuteConfig, out_dir: Path, objects: tup
 
         with Progress(disable=not progress) as bar:
             task = bar.add_task(f"executing {skill.task}", total=cfg.trials)
-            for i in range(cfg.trials):
+            for i in range(cfg.first_trial, cfg.first_trial + cfg.trials):
                 trials.append(ex.run_trial(i))
                 bar.advance(task)
     finally:

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from vil_app.config import require_positive
+from vil_app.errors import VilError
 from vil_app.mimo.field import MiseConfig
 from vil_app.motion.approach import ApproachConfig
 from vil_app.motion.arm_collision import ArmCheckConfig
@@ -48,6 +50,10 @@ class ExecuteConfig:
 
     robot: str = "armar-de-sim"
     trials: int = 3
+    first_trial: int = 0
+    """Index of the first trial: trial i of a seed is the same whichever trials run before it, so
+    ``first_trial=4, trials=1`` replays trial 4 of a benchmark alone, and ``first_trial=6`` goes
+    on where a run of 6 trials stopped."""
     seed: int = 0
     pose: Literal["upright", "arbitrary"] = "upright"
     split: Literal["test", "ood"] = "test"
@@ -195,3 +201,8 @@ class ExecuteConfig:
     threads: int = 1
     """Torch threads for a trial's reconstruction, transfer and scoring, pinned so that a seed
     gives the same trials on any core count (see vil_app.threads)."""
+
+    def __post_init__(self) -> None:
+        require_positive(self, "trials")
+        if self.first_trial < 0:
+            raise VilError(f"config ExecuteConfig.first_trial must be >= 0, got {self.first_trial!r}")
