@@ -103,8 +103,6 @@ def test_a_grasp_that_shoves_the_object_while_closing_is_not_counted_as_held() -
     the capsule about twice as far while the fingers close; both hold in the sim."""
     from dataclasses import replace
 
-    from vil_app.pipeline.grasp_planning import _check_reason
-
     table = 0.75
     checker = MeshGraspChecker(_capsule_in_world(0.55, -0.2, table), LIGHT, "right", table)
     T_world_base = make_T(t=[0.55, -0.2, table + 0.008])
@@ -114,10 +112,10 @@ def test_a_grasp_that_shoves_the_object_while_closing_is_not_counted_as_held() -
     assert shoving.closing_translation > centred.closing_translation + 0.005
     limit = 0.5 * (centred.closing_translation + shoving.closing_translation)
     strict = replace(LIGHT, max_closing_shift=limit)
-    assert _check_reason(centred, strict) == "success"
-    assert _check_reason(shoving, strict) == "pushed_while_closing"
-    assert _check_reason(shoving, LIGHT) == "success"  # the default 5 cm lets it through
-    assert _check_reason(shoving, replace(LIGHT, max_closing_shift=None)) == "success"
+    assert strict.verdict(centred) == "success"
+    assert strict.verdict(shoving) == "pushed_while_closing"
+    assert LIGHT.verdict(shoving) == "success"  # the default 5 cm lets it through
+    assert replace(LIGHT, max_closing_shift=None).verdict(shoving) == "success"
 
 
 @pytest.mark.parametrize("override, field", [

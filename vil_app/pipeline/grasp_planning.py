@@ -26,24 +26,12 @@ if TYPE_CHECKING:
     from vil_app.motion.approach import ApproachPath
     from vil_app.pipeline.execute_config import ExecuteConfig
     from vil_app.pipeline.trial_results import Candidates, Completed, Seen, TrialReport
-    from vil_app.sim.grasp_trial import GraspCheckConfig, GraspTrialResult
 
 
 # ``grasping/checked``: the grasps tried on the reconstruction, by their outcome there (held;
 # lifted, then lost in the shake or hold, sliding in the lift or pushed as the fingers closed; dropped, never held or lost in the turn)
 CHECK_COLOURS: dict[str, tuple[int, int, int]] = {"held": (60, 200, 90), "lifted": (240, 160, 40),
                                                   "dropped": (220, 60, 60)}
-
-
-def _check_reason(trial: GraspTrialResult, cfg: GraspCheckConfig) -> str:
-    """The check's outcome, where a held grasp whose object slid far in the hand as it was
-    lifted (``loose_lift``) or was pushed far as the fingers closed (``pushed_while_closing``)
-    counts as not held: both are then tried with the lifted ones."""
-    if trial.success and cfg.max_lift_shift is not None and trial.settling_translation > cfg.max_lift_shift:
-        return "loose_lift"
-    if trial.success and cfg.max_closing_shift is not None and trial.closing_translation > cfg.max_closing_shift:
-        return "pushed_while_closing"
-    return str(trial.reason)
 
 
 def line_poses(T_a: np.ndarray, T_b: np.ndarray, n: int) -> list[np.ndarray]:
@@ -291,7 +279,7 @@ class GraspPlanner:
                 trial = checker.check(T, k, task_turn=turn)
                 check_shift[k] = (trial.closing_translation, trial.closing_rotation_deg,
                                   trial.settling_translation, trial.settling_rotation_deg)
-                reason = _check_reason(trial, cfg.grasp_check)
+                reason = cfg.grasp_check.verdict(trial)
                 if reason != "success":
                     self.counts[f"sim_check:{reason}"] += 1
                     if reason in ("dropped_during_shake", "dropped_during_hold", "loose_lift", "pushed_while_closing"):

@@ -466,6 +466,16 @@ class GraspCheckConfig:
         require_positive(self, "max_lift_shift", allow_none=True)
         require_positive(self, "max_closing_shift", allow_none=True)
 
+    def verdict(self, trial: GraspTrialResult) -> str:
+        """A check's outcome, where a held grasp whose object slid far in the hand as it was
+        lifted (``loose_lift``) or was pushed far as the fingers closed (``pushed_while_closing``)
+        counts as not held (execute tries both with the lifted ones)."""
+        if trial.success and self.max_lift_shift is not None and trial.settling_translation > self.max_lift_shift:
+            return "loose_lift"
+        if trial.success and self.max_closing_shift is not None and trial.closing_translation > self.max_closing_shift:
+            return "pushed_while_closing"
+        return trial.reason
+
 
 class MeshGraspChecker:
     """Grasp trials of world-frame palm poses on a world-frame mesh (a reconstruction) standing
