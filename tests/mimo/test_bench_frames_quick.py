@@ -1,5 +1,5 @@
 """``vil-app bench frames --quick``: canonical mug frames found on two unseen resting mugs from
-one noisy view, with the shipped weights, for every scoring variant."""
+one noisy view, with the shipped weights and the default scoring."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def test_frame_error_respects_symmetry() -> None:
 def test_bench_frames_quick(tmp_path) -> None:
     res = get_suite("frames").run(out_dir=tmp_path, quick=True, seed=0)
     mug = res["categories"]["mug"]
-    assert set(mug) == set(VARIANTS)
+    assert list(mug) == list(VARIANTS)[:1]  # the ablations run without --quick only
     default = mug[next(iter(VARIANTS))]
     assert len(default["errors"]) == 2
     assert default["median_rotation_deg"] < 30.0 and default["median_xy_mm"] < 20.0

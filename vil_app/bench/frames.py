@@ -1,6 +1,7 @@
 """``vil-app bench frames``: how well the canonical object's frame is found on unseen instances
 resting on a table, seen once (as at execution): MIMO completion, descriptor transfer and the
-registration of ``mimo.transfer.register_starts``, with the scoring variants side by side.
+registration of ``mimo.transfer.register_starts``, with the scoring variants side by side
+(``--quick``: the default scoring alone).
 
 Errors are taken modulo each category's symmetry: the up axis only for the axisymmetric bowl
 and bottle, the full rotation for the mug (its handle), the rotation modulo a half turn about
@@ -56,6 +57,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 10) -> dict[str, An
     torch.set_num_threads(1)
     cats = CATEGORIES[:1] if quick else CATEGORIES
     n = 2 if quick else trials
+    # --quick is a smoke run: the default scoring only (the ablations cost 3 more registrations each)
+    variants = dict(list(VARIANTS.items())[:1]) if quick else VARIANTS
     table_z = 0.75
     plane = np.array([0.0, 0.0, 1.0, -table_z])
     results: dict[str, Any] = {"instances": n, "seed": seed, "categories": {}}
@@ -64,8 +67,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 10) -> dict[str, An
         cat = get_category(cat_name)
         field = load_mimo(cat_name, "mimo4")
         ref = np.asarray(trimesh.sample.sample_surface(cat.canonical().mesh, 1500, seed=seed)[0])
-        per: dict[str, list] = {v: [] for v in VARIANTS}
-        secs: dict[str, list] = {v: [] for v in VARIANTS}
+        per: dict[str, list] = {v: [] for v in variants}
+        secs: dict[str, list] = {v: [] for v in variants}
         for i in range(n):
             rng = np.random.default_rng([seed, i])
             inst = cat.sample("test", i)
@@ -80,14 +83,14 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 10) -> dict[str, An
             centre = T_true[:3, :3] @ inst.mesh.bounds.mean(axis=0) + T_true[:3, 3]
             evidence = ViewEvidence(partial, centre + dist * view, plane)
             cloud = complete_cloud(field, partial, 2000, seed=i)
-            for name, over in VARIANTS.items():
+            for name, over in variants.items():
                 reg = dataclasses.replace(RegistrationConfig(), **over)
                 t0 = time.perf_counter()
                 T = transfer_object_frame(field, ref, cloud, TransferConfig(seed=seed + i, registration=reg), evidence).T
                 secs[name].append(time.perf_counter() - t0)
                 per[name].append(frame_error(T, T_true, SYMMETRY[cat_name]))
         res_cat = {}
-        for name in VARIANTS:
+        for name in variants:
             e = np.array(per[name])
             res_cat[name] = {
                 "median_rotation_deg": float(np.median(e[:, 0])), "within_20deg": float(np.mean(e[:, 0] < 20.0)),
