@@ -80,6 +80,17 @@ def test_perturb_and_back_off(setup) -> None:  # type: ignore[no-untyped-def]
     out = back_off(inside, checker, 0.001, 0.04)
     assert not checker.collides(out).any()
     np.testing.assert_allclose(out[:, :3, :3], inside[:, :3, :3])
+    # an allowance (a learned grasp's own overlap with its object) backs off only beyond it
+    pen = checker.penetration(inside)
+    assert np.all(pen > 0.003)
+    kept = back_off(inside, checker, 0.001, 0.04, allowance=pen)
+    np.testing.assert_allclose(kept, inside)
+    assert not checker.approach_collides(inside, 0.0, allowance=pen).any()
+    assert checker.approach_collides(inside, 0.0, allowance=pen - 0.002).all()
+    part = back_off(inside, checker, 0.001, 0.04, allowance=pen - 0.002)
+    moved = np.einsum("ni,ni->n", inside[:, :3, 3] - part[:, :3, 3], inside[:, :3, 2])
+    back = np.einsum("ni,ni->n", inside[:, :3, 3] - out[:, :3, 3], inside[:, :3, 2])
+    assert np.all((moved > 0.0) & (moved < back))  # backed off less than all the way out
 
 
 def test_fused_set(setup) -> None:  # type: ignore[no-untyped-def]

@@ -133,16 +133,19 @@ class HandCollisionChecker:
             out[:, b] = np.maximum(depth[:, self.box_of_sphere == b].max(axis=1), 0.0)
         return out
 
-    def collides(self, T_obj_hand: np.ndarray) -> np.ndarray:
-        """(N,) bool: the open hand overlaps the object by more than the tolerance."""
-        return self.penetration(T_obj_hand) > self.cfg.tolerance
+    def collides(self, T_obj_hand: np.ndarray, allowance: np.ndarray | float = 0.0) -> np.ndarray:
+        """(N,) bool: the open hand overlaps the object by more than the tolerance plus
+        ``allowance`` (m, per pose or one for all)."""
+        return self.penetration(T_obj_hand) > self.cfg.tolerance + np.asarray(allowance, dtype=np.float64)
 
-    def approach_collides(self, T_obj_hand: np.ndarray, pregrasp_distance: float, steps: int = 0) -> np.ndarray:
-        """(N,) bool: collision at the grasp pose or on the straight approach from the pre-grasp
-        pose ``pregrasp_distance`` back along the hand's -z, checked at ``steps`` + 1 poses (at
-        least one per smallest sphere radius travelled, so no wall thicker than half a radius
-        slips between two checks)."""
+    def approach_collides(self, T_obj_hand: np.ndarray, pregrasp_distance: float, steps: int = 0,
+                          allowance: np.ndarray | float = 0.0) -> np.ndarray:
+        """(N,) bool: collision (beyond ``allowance``, see :meth:`collides`) at the grasp pose or
+        on the straight approach from the pre-grasp pose ``pregrasp_distance`` back along the
+        hand's -z, checked at ``steps`` + 1 poses (at least one per smallest sphere radius
+        travelled, so no wall thicker than half a radius slips between two checks)."""
         T = np.asarray(T_obj_hand, dtype=np.float64)
+        allow = np.broadcast_to(np.asarray(allowance, dtype=np.float64), T.shape[:1])
         n = max(int(steps), int(np.ceil(pregrasp_distance / float(self.radii.min()))), 1)
         hit = np.zeros(T.shape[0], dtype=bool)
         for f in np.linspace(0.0, 1.0, n + 1):
@@ -151,7 +154,7 @@ class HandCollisionChecker:
                 break
             Tf = T[live].copy()
             Tf[:, :3, 3] -= f * pregrasp_distance * Tf[:, :3, 2]
-            hit[live] = self.collides(Tf)
+            hit[live] = self.collides(Tf, allow[live])
         return hit
 
     def closing_counts(self, T_obj_hand: np.ndarray, batch: int = 64) -> np.ndarray:

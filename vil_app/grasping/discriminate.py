@@ -113,10 +113,13 @@ def perturb(T: np.ndarray, n: int, rng: np.random.Generator, trans_std: float, r
     return out
 
 
-def back_off(T: np.ndarray, checker: HandCollisionChecker, step: float, max_backoff: float) -> np.ndarray:
+def back_off(T: np.ndarray, checker: HandCollisionChecker, step: float, max_backoff: float,
+             allowance: np.ndarray | float = 0.0) -> np.ndarray:
     """Each pose moved back along its -z by the smallest multiple of ``step`` (<= max) that frees
-    the open hand; poses that stay in collision are returned at the largest back-off."""
+    the open hand (up to ``allowance``, see ``HandCollisionChecker.collides``); poses that stay
+    in collision are returned at the largest back-off."""
     T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
+    allow = np.broadcast_to(np.asarray(allowance, dtype=np.float64), T.shape[:1])
     n = int(np.floor(max_backoff / step + 1e-9)) + 1
     out = T.copy()
     todo = np.arange(T.shape[0])
@@ -125,7 +128,7 @@ def back_off(T: np.ndarray, checker: HandCollisionChecker, step: float, max_back
             break
         Tk = T[todo].copy()
         Tk[:, :3, 3] -= k * step * Tk[:, :3, 2]
-        free = ~checker.collides(Tk)
+        free = ~checker.collides(Tk, allow[todo])
         out[todo] = Tk
         todo = todo[~free]
     return out

@@ -147,6 +147,7 @@ class Executor:
         self.side = skill.hand_side
         self.hand = load_hand(side=self.side)  # type: ignore[arg-type]
         self._arm_spheres: Any = None
+        self._canonical_checker: Any = None
         self.T_palm_hand = palm_offset(self.hand)
         self.t_offset = 0.0
         self.demo_scene = None
@@ -263,21 +264,33 @@ class Executor:
         swap = cost(b, 0) + cost(a, 1)
         return (a, b) if keep <= swap else (b, a)
 
-    def _feasible(self, mesh: Any, T_world_hand: np.ndarray, table: Any) -> tuple[np.ndarray, np.ndarray]:
+    def _learned_overlap(self, T_canon_hand: np.ndarray) -> np.ndarray:
+        """(N,) how deep the open hand of each learned grasp overlaps the canonical object (m)."""
+        from vil_app.grasping.collision import HandCollisionChecker
+        from vil_app.objects import get_category
+
+        if self._canonical_checker is None:
+            self._canonical_checker = HandCollisionChecker(get_category(self.skill.source_category).canonical().mesh,
+                                                           self.hand)
+        return self._canonical_checker.penetration(T_canon_hand)
+
+    def _feasible(self, mesh: Any, T_world_hand: np.ndarray, table: Any, allowance: np.ndarray | float = 0.0
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """Grasps checked against the reconstructed source and the table: each is backed off
-        along its approach axis until the open hand is free of the reconstruction (at most
-        ``max_backoff``); feasible = free on the straight approach from the pre-grasp pose, at
-        least ``min_closing_points`` reconstruction points between the fingers, and every hand
-        sphere ``table_clearance`` above the table at the grasp and the pre-grasp pose (the
-        skill's grasps were tried on a floating object, and one under the object's base drives
-        the fingers into the table). Infeasible grasps are tried last."""
+        along its approach axis until the open hand is free of the reconstruction (but for
+        ``allowance``, m, per grasp; at most ``max_backoff``); feasible = free (the same way) on
+        the straight approach from the pre-grasp pose, at least ``min_closing_points``
+        reconstruction points between the fingers, and every hand sphere ``table_clearance``
+        above the table at the grasp and the pre-grasp pose (the skill's grasps were tried on a
+        floating object, and one under the object's base drives the fingers into the table).
+        Infeasible grasps are tried last."""
         from vil_app.grasping.collision import HandCollisionChecker, plane_clearance
         from vil_app.grasping.discriminate import back_off
 
         cfg = self.cfg
         checker = HandCollisionChecker(mesh, self.hand)
-        T = back_off(T_world_hand, checker, 0.001, cfg.max_backoff)
-        ok = ~checker.approach_collides(T, cfg.approach.pregrasp_offset)
+        T = back_off(T_world_hand, checker, 0.001, cfg.max_backoff, allowance)
+        ok = ~checker.approach_collides(T, cfg.approach.pregrasp_offset, allowance=allowance)
         ok &= checker.closing_counts(T) >= cfg.min_closing_points
         h = plane_clearance(T, checker.centres, checker.radii, table.normal, table.offset, cfg.approach.pregrasp_offset)
         return T, ok & (h > cfg.table_clearance)
@@ -487,7 +500,8 @@ class Executor:
         T_cands, base, turned_by, round_source = self._turned_grasps(sim, tg, done.source, index)
         losses = tg.losses[base]
         report.metrics["grasp_candidates"] = len(T_cands)
-        T_cands, feasible = self._feasible(done.source_mesh, T_cands, seen.table)
+        allowance = self._learned_overlap(G)[base] if cfg.learned_overlap else 0.0
+        T_cands, feasible = self._feasible(done.source_mesh, T_cands, seen.table, allowance)
         report.metrics["feasible_grasps"] = int(feasible.sum())
         if self.rec is not None:
             from vil_app.viz.rgbd import log_axes

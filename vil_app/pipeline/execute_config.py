@@ -78,6 +78,11 @@ class ExecuteConfig:
     camera_noise: bool = True
     max_backoff: float = 0.03
     """Grasps are backed off along their approach axis until free of the reconstruction (m, at most)."""
+    learned_overlap: bool = True
+    """Back off (and judge the approach free) only beyond the overlap the learned grasp's open
+    hand had with the canonical object: the grasps that held in learn's trials overlap the
+    canonical mug by 3-12 mm (the thumb's boxes), and backing them off until free moved the
+    hand 2-3 cm above a mug's rim, where it closed on nothing."""
     min_closing_points: int = 40
     """Reconstruction points (of 4000) between the fingers for a grasp to count as feasible."""
     table_clearance: float = 0.01
