@@ -109,6 +109,21 @@ def _pour_diagnostics(sim: Any, side: str, src: Any, T_goal_planned: np.ndarray,
     return out
 
 
+def transport_durations(T_from: np.ndarray, poses: list[np.ndarray], cfg: ExecuteConfig) -> list[float]:
+    """Per transport waypoint (from the palm pose ``T_from``), its share of
+    ``cfg.transport_seconds`` (``cfg.transport_timing``); each at least a tenth of an equal share."""
+    n = len(poses)
+    if cfg.transport_timing == "uniform" or n == 0:
+        return [cfg.transport_seconds / max(n, 1)] * n
+    prev = [T_from, *poses[:-1]]
+    steps = np.array([np.linalg.norm(b[:3, 3] - a[:3, 3]) + cfg.transport_turn_radius
+                      * np.radians(rotation_angle_deg(a[:3, :3], b[:3, :3])) for a, b in zip(prev, poses)])
+    if steps.sum() <= 1e-9:
+        return [cfg.transport_seconds / n] * n
+    share = np.maximum(steps / steps.sum(), 0.1 / n)  # a step in place still gets some time
+    return list(cfg.transport_seconds * share / share.sum())
+
+
 def _rr() -> Any:
     import rerun as rr
 
@@ -625,8 +640,8 @@ class Executor:
         if cfg.locate_in_hand and cfg.locate_after_lift and cands.round_source:
             T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, report,
                                                 axis, key="in_hand_lifted")
-        dt = cfg.transport_seconds / len(plan.transport)
-        sim.track_arm(side, plan.q_transport, [dt] * len(plan.transport))
+        T_from = sim.link_pose(f"{side}_palm")
+        sim.track_arm(side, plan.q_transport, transport_durations(T_from, plan.transport, cfg))
         if cfg.locate_in_hand:
             T_goal, _ = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, report, axis)
         # down from above the goal: a straight line, a waypoint every 2 cm at least

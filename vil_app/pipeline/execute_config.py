@@ -172,6 +172,15 @@ class ExecuteConfig:
     """Weight of an approach from above (minus the approach axis' z) against the reach heuristic
     when choosing the turns."""
     transport_seconds: float = 4.0
+    transport_timing: Literal["uniform", "by_length"] = "by_length"
+    """How ``transport_seconds`` is shared out between the transport's waypoints: equally, or in
+    proportion to each step's length (palm travel plus ``transport_turn_radius`` times its turn),
+    i.e. at a steady speed. The primitive's waypoints are spaced unevenly (3 cm apart as the hand
+    rises from the lift, 1-4 mm apart above the goal), so with equal times the hand rose fastest
+    just after the grasp and crept over the goal. Over 48 trials (docs/benchmarks.md, session of
+    2026-12-24) the outcomes were about the same: rearrangement 32 of 48 against 31."""
+    transport_turn_radius: float = 0.1
+    """m per rad: how a waypoint's turn counts against its travel in ``transport_timing``."""
     place: PlaceConfig = field(default_factory=PlaceConfig)
     pour_raises_m: tuple[float, ...] = (0.0, 0.04, 0.08)
     """Pouring, a goal blocked by the arm (the wrist in the target's rim) or out of reach is
