@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
-from vil_app.geometry.se3 import make_T
+from vil_app.geometry.se3 import make_T, rotation_angle_deg
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,22 @@ def densify(T_start: np.ndarray, poses: list[np.ndarray], spacing: float, max_de
         out += interpolate(prev, T, max(1, int(np.ceil(max(dist / spacing, ang / max_deg)))))
         prev = T
     return out
+
+
+def durations_by_length(T_start: np.ndarray, poses: list[np.ndarray], total: float, turn_radius: float,
+                        floor: float = 0.1) -> list[float]:
+    """``total`` seconds shared out over the steps ``T_start`` -> poses in proportion to each
+    step's length (travel plus ``turn_radius`` m per rad of turn): a steady speed. Each step gets
+    at least ``floor`` of an equal share (a step in place still needs a positive duration)."""
+    n = len(poses)
+    prev = [T_start, *poses[:-1]]
+    steps = np.array([np.linalg.norm(b[:3, 3] - a[:3, 3])
+                      + turn_radius * np.radians(rotation_angle_deg(a[:3, :3], b[:3, :3]))
+                      for a, b in zip(prev, poses)])
+    if n == 0 or steps.sum() <= 1e-9:
+        return [total / max(n, 1)] * n
+    share = np.maximum(steps / steps.sum(), floor / n)
+    return list(total * share / share.sum())
 
 
 class HandPathChecker:

@@ -111,17 +111,12 @@ def _pour_diagnostics(sim: Any, side: str, src: Any, T_goal_planned: np.ndarray,
 
 def transport_durations(T_from: np.ndarray, poses: list[np.ndarray], cfg: ExecuteConfig) -> list[float]:
     """Per transport waypoint (from the palm pose ``T_from``), its share of
-    ``cfg.transport_seconds`` (``cfg.transport_timing``); each at least a tenth of an equal share."""
-    n = len(poses)
-    if cfg.transport_timing == "uniform" or n == 0:
-        return [cfg.transport_seconds / max(n, 1)] * n
-    prev = [T_from, *poses[:-1]]
-    steps = np.array([np.linalg.norm(b[:3, 3] - a[:3, 3]) + cfg.transport_turn_radius
-                      * np.radians(rotation_angle_deg(a[:3, :3], b[:3, :3])) for a, b in zip(prev, poses)])
-    if steps.sum() <= 1e-9:
-        return [cfg.transport_seconds / n] * n
-    share = np.maximum(steps / steps.sum(), 0.1 / n)  # a step in place still gets some time
-    return list(cfg.transport_seconds * share / share.sum())
+    ``cfg.transport_seconds`` (``cfg.transport_timing``)."""
+    from vil_app.motion.approach import durations_by_length
+
+    if cfg.transport_timing == "uniform":
+        return [cfg.transport_seconds / len(poses)] * len(poses)
+    return durations_by_length(T_from, poses, cfg.transport_seconds, cfg.transport_turn_radius)
 
 
 def _rr() -> Any:
