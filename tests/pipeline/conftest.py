@@ -21,6 +21,7 @@ TINY_LEARN = (
     "discriminate.n_perturb=2", "discriminate.n_closing_queries=32", "placement.n_starts=2", "placement.iters=10",
     "placement.n_queries=64", "sim.record_trials=2", "sim.relevance=grasp", "gmm.robust_copies=2",
     "reconstruction.mise.resolution_0=8", "reconstruction.n_points=500", "gmm.k_max=2", "gmm.n_init=2",
+    "gmm.instance_trials=2",
 )
 
 

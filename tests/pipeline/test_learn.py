@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from vil_app.errors import VilError
+from vil_app.pipeline.instance_trials import InstanceTrials, keep_robust
 from vil_app.pipeline.learn import LearnConfig, LearnResult, learn
 from vil_app.pipeline.skill import Skill
 
@@ -30,7 +31,7 @@ def _names(res: LearnResult) -> list[str]:
 @pytest.mark.slow
 def test_every_stage_runs_and_skill_round_trips(tiny_learned: LearnResult) -> None:
     assert _names(tiny_learned) == ["perception_0", "reconstruction_0", "references_0", "candidates", "fusion",
-                             "grasp_trials", "robust_trials", "gmm"]
+                             "grasp_trials", "robust_trials", "instance_trials", "gmm"]
     assert not any(r.cached for r in tiny_learned.records)
     d = tiny_learned.skill_dir
     for f in ("skill.yaml", "gmm.npz", "grasps.npz", "placement.npz", "primitive.npz", "learn.rrd", "learn_config.yaml"):
@@ -48,7 +49,14 @@ def test_every_stage_runs_and_skill_round_trips(tiny_learned: LearnResult) -> No
     # the GMM's data: the most demo-like successful grasps plus their perturbed copies that held too
     rob = sk.statistics["robust_trials"]
     assert rob["task-relevant"] == sk.statistics["grasp_trials"]["succeeded"] >= rob["demo-like"] >= 1
-    assert len(sk.grasps) == rob["demo-like"] + rob["held"]
+    # ... of which those that held on most of the training instances (or the best few)
+    inst = sk.statistics["instance_trials"]
+    assert inst["grasps"] == rob["demo-like"] + rob["held"] and inst["instances"] == 2
+    g = sk.config["gmm"]
+    assert len(sk.grasps) == inst["kept"] and min(inst["grasps"], g["instance_min_kept"]) <= inst["kept"] <= inst["grasps"]
+    rates = InstanceTrials.load(d / "stages" / "instance_trials").rate
+    assert len(rates) == inst["grasps"] and np.isclose(rates.mean(), inst["mean rate"], atol=1e-3)
+    assert inst["kept"] == keep_robust(rates, g["instance_min_rate"], g["instance_min_kept"]).sum()
     assert sk.config["discriminate"]["top_k"] == 12
     s = sk.sample_grasps(20, np.random.default_rng(0))
     assert s.shape == (20, 4, 4) and np.allclose(np.linalg.det(s[:, :3, :3]), 1.0)
@@ -68,7 +76,7 @@ def test_recording_has_every_stage(tiny_learned: LearnResult) -> None:
             "/mimo/demo_0/source_mesh", "/mimo/demo_0/target_mesh", "/mimo/demo_0/grasp/robot_hand",
             "/mimo/demo_0/registered_source/mesh",
             "/grasping/candidates/similarity", "/grasping/fused/centres", "/sim/grasp_trials/outcomes",
-            "/grasping/gmm/samples", "/summary"]
+            "/sim/instance_trials/rates", "/grasping/gmm/samples", "/summary"]
     for p in need:
         assert p in paths, p
     assert any(p.startswith("/sim/grasp_trials/trial_") and p.endswith("/hand") for p in paths)

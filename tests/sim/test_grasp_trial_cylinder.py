@@ -119,3 +119,23 @@ def test_a_grasp_that_holds_the_shake_can_fail_when_the_task_turns_it() -> None:
     held = world.run(middle, seed=0, task_turn=tilt)
     assert held.success, held.reason
     assert held.drift_rotation_deg < 25.0
+
+
+def test_instance_trials_hold_where_each_instance_is() -> None:
+    """Each pose on each instance: the side grasp holds the 30 and 35 mm cylinders, the same
+    hand 12 cm beside them closes on nothing; the matrix is the same with one worker or two."""
+    from vil_app.sim.grasp_trial import run_instance_grasp_trials
+
+    def cyl(r: float) -> ObjectInstance:
+        mesh = trimesh.creation.cylinder(radius=r, height=0.15, sections=32)
+        mesh.apply_translation([0, 0, 0.075])
+        return ObjectInstance("cylinder", f"cylinder_r{round(r * 1000)}", mesh, {})
+
+    objs = (cyl(0.03), cyl(0.035), cyl(0.03))
+    far = SIDE @ make_T(t=[0.12, 0, 0])
+    poses = np.stack([SIDE, far])
+    one = run_instance_grasp_trials(objs, poses, seed=3, workers=1)
+    assert one.shape == (2, 3)
+    assert one[0].all() and not one[1].any()
+    two = run_instance_grasp_trials(objs, poses, seed=3, workers=2)
+    assert (one == two).all()

@@ -19,7 +19,11 @@ section, the inputs, the upstream fingerprints and the MIMO weight files):
 6. ``grasp_trials``: SAPIEN grasp trials of the fused set (``run_grasp_trials``), a few recorded;
 7. ``rearrange_trials``: the task (pour / place) with the successful grasps, canonical source
    into the canonical target at the demonstrated relation;
-8. ``gmm``: Riemannian GMM on R^3 x S^3 over the successful, task-relevant grasps (BIC picks k).
+8. ``robust_trials``: perturbed copies of the most demo-like task-relevant grasps, re-tried;
+9. ``instance_trials``: those grasps and the copies that held, tried (with the task's turn) on
+   a few training instances of the source category (``pipeline.instance_trials``);
+10. ``gmm``: Riemannian GMM on R^3 x S^3 over the task-relevant grasps that held across
+   instances (BIC picks k).
 
 The skill directory (``vil_app.pipeline.skill``) is then written atomically with ``learn.rrd``.
 Few-shot: every per-demo stage runs per demo; the fused candidates of all demos are simulated
@@ -67,6 +71,7 @@ from vil_app.mimo.field import (
 )
 from vil_app.motion.vmp import VMP
 from vil_app.perception.demonstration import Demonstration
+from vil_app.pipeline.instance_trials import InstanceTrials, keep_robust, run_instance_trials
 from vil_app.pipeline.learn_config import LearnConfig, PlacementConfig, ReconstructionConfig
 from vil_app.pipeline.learn_results import (
     Fusion,
@@ -504,10 +509,27 @@ def _learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig, out_dir: str | Pat
                         stages_dir, k_rob, force, records)
         data = np.concatenate([fus.poses[idx], rob.poses[rob.success]])
         src_idx = np.concatenate([idx, idx[rob.parent[rob.success]]])
+        k_pre = k_rob
+        if g.instance_trials > 0 and len(data):
+            say(f"instance trials ({len(data)} grasps x {g.instance_trials} {src_cat} instances)")
+            turn = G[:3, :3]  # the source's turn from upright to the goal (the execution check's too)
+            k_pre = fingerprint("instance_trials", k_rob, g.instance_trials, trial_cfg, seed, turn.round(9).tolist())
+            inst = run_stage(Stage("instance_trials",
+                                   lambda: run_instance_trials(src_cat, data, trial_cfg, g.instance_trials, seed + 2,
+                                                               cfg.workers, turn),
+                                   lambda x, d: x.save(d), InstanceTrials.load,
+                                   lambda x: {"grasps": len(x.rate), "instances": len(x.instances),
+                                              "mean rate": round(float(x.rate.mean()), 3),
+                                              "kept": int(keep_robust(x.rate, g.instance_min_rate,
+                                                                      g.instance_min_kept).sum())}),
+                             stages_dir, k_pre, force, records)
+            keep = keep_robust(inst.rate, g.instance_min_rate, g.instance_min_kept)
+            lv.log_instance_trials(rec, canon_src, data, inst, keep, hand)
+            data, src_idx = data[keep], src_idx[keep]
         if len(data) < 2:
             raise VilError(f"only {len(data)} grasp held through the task and its perturbed re-trials; a GMM needs "
                            "at least 2 (raise discriminate.top_k or sim.max_rearrange)", stage="gmm")
-        k_gmm = fingerprint("gmm", k_rob, g, seed)
+        k_gmm = fingerprint("gmm", k_pre, g, seed)
         gmm_floor = (g.min_std_position ** 2, np.radians(g.min_std_rotation_deg / 2.0) ** 2)  # quaternion log: half angle
         gm = run_stage(Stage("gmm", lambda: GmmStage(fit_rgmm(data, (g.k_min, min(g.k_max, len(data))), seed,
                                                               g.n_init, g.max_iter, min_variance=gmm_floor,

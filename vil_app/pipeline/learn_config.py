@@ -106,6 +106,18 @@ class GmmConfig:
     successes samples between them; the copies give it the spread that really holds."""
     robust_trans_std: float = 0.003
     robust_rot_std_deg: float = 3.0
+    instance_trials: int = 0
+    """Training instances of the source category (not the demo's object) on which every grasp
+    bound for the GMM is tried again, turned as the task turns it (0: none). Only those that
+    hold on ``instance_min_rate`` of them are fitted (``pipeline.instance_trials``). Off by
+    default: with 4 (2026-12-24, seed 0) the GMM's draws held more often on test mugs
+    (``bench learn``'s GMM quality, 60 draws: pour_mug 0.70 -> 0.77, place_mug 0.55 -> 0.67),
+    but the robot did not do better: 12 trials each, pour_mug G / R 0.58 / 0.42 -> 0.75 / 0.67,
+    place_mug (24 trials) 0.88 / 0.58 -> 0.71 / 0.46, pour_bottle 1.00 / 0.83 -> 1.00 / 0.58.
+    It costs 0.2-0.5 s per grasp and instance (place_bottle: 130 grasps, 121 s)."""
+    instance_min_rate: float = 0.75
+    instance_min_kept: int = 6
+    """Where fewer grasps reach ``instance_min_rate``, the GMM is fitted to this many best."""
     similarity_ratio: float | None = 1.6
     """Only task-relevant grasps whose pose-descriptor distance to the demo grasp is at most this
     many times the most demo-like one's enter the GMM (``discriminate.most_demo_like``; None: all).

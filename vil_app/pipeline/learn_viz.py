@@ -26,7 +26,7 @@ FAILURE = (220, 50, 40)
 UNTESTED = (150, 150, 150)
 ORIGIN_COLOURS = {"discriminated": (240, 170, 30), "transferred": (170, 60, 230), "registered": (40, 200, 120), "perturbed": (80, 160, 240)}
 _STAGE_IDS = {"demo": 0, "mimo": 1, "references": 2, "candidates": 3, "fusion": 4, "grasp_trials": 5,
-              "rearrange_trials": 6, "gmm": 7, "summary": 8}
+              "rearrange_trials": 6, "instance_trials": 7, "gmm": 8, "summary": 9}
 
 
 def _stage(rec: rr.RecordingStream, name: str) -> None:
@@ -144,6 +144,23 @@ def log_rearrange(rec: rr.RecordingStream, canon_src: Any, canon_tgt: Any, fus: 
         cols = np.where(rt.success[idx, None], np.array(SUCCESS)[None], np.array(FAILURE)[None]).astype(np.uint8)
         rec.log("sim/rearrange/outcomes", rr.Points3D(frames[:, :3, 3].astype(np.float32), colors=cols, radii=0.005,
                                                       labels=[str(rt.reason[i]) for i in idx]), static=True)
+
+
+def log_instance_trials(rec: rr.RecordingStream, canon_src: Any, poses: np.ndarray, inst: Any, keep: np.ndarray,
+                        hand: Any) -> None:
+    """The grasps bound for the GMM on the canonical source, coloured by the fraction of the
+    training instances they held (red 0 -> green 1), labelled with it; the kept ones larger."""
+    _stage(rec, "instance_trials")
+    rate = inst.rate
+    cols = (np.array(FAILURE)[None] + rate[:, None] * (np.array(SUCCESS) - np.array(FAILURE))[None]).astype(np.uint8)
+    rec.log("sim/instance_trials/rates", rr.Points3D(_grasp_centres(poses, hand).astype(np.float32), colors=cols,
+                                                     radii=np.where(keep, 0.005, 0.003).astype(np.float32),
+                                                     labels=[f"{r:.2f}" + (" kept" if k else "") for r, k in zip(rate, keep)]),
+            static=True)
+    log_mesh(rec, "sim/instance_trials/canonical", canon_src.mesh, (200, 200, 200))
+    rec.log("sim/instance_trials/instances", rr.TextDocument(
+        "\n".join(f"{name}: {int(inst.success[:, j].sum())} of {len(rate)} held" for j, name in enumerate(inst.instances))),
+        static=True)
 
 
 def log_gmm(rec: rr.RecordingStream, canon_src: Any, gmm: Any, n: int, seed: int, hand: Any) -> None:

@@ -382,18 +382,47 @@ def run_grasp_trial(
     return GraspTrialWorld(obj, cfg).run(T_obj_hand, seed, record)
 
 
-_WORKER: GraspTrialWorld | None = None
+_WORKER_OBJECTS: tuple[ObjectInstance, ...] = ()
+_WORKER_CFG: GraspTrialConfig | None = None
+_WORKER_WORLDS: dict[int, GraspTrialWorld] = {}
 
 
-def _worker_init(obj: ObjectInstance, cfg: GraspTrialConfig) -> None:
-    global _WORKER
-    _WORKER = GraspTrialWorld(obj, cfg)
+def _worker_init(objs: tuple[ObjectInstance, ...], cfg: GraspTrialConfig) -> None:
+    global _WORKER_OBJECTS, _WORKER_CFG
+    _WORKER_OBJECTS, _WORKER_CFG = objs, cfg
+    _WORKER_WORLDS.clear()
 
 
-def _worker_run(args: tuple[int, np.ndarray, int]) -> tuple[int, GraspTrialResult]:
-    i, T, s = args
-    assert _WORKER is not None
-    return i, _WORKER.run(T, s)
+def _worker_world(k: int) -> GraspTrialWorld:
+    """Object ``k``'s world in this worker (built on its first trial: loads the collision pieces)."""
+    if k not in _WORKER_WORLDS:
+        assert _WORKER_CFG is not None
+        _WORKER_WORLDS[k] = GraspTrialWorld(_WORKER_OBJECTS[k], _WORKER_CFG)
+    return _WORKER_WORLDS[k]
+
+
+_Job = tuple[int, int, np.ndarray, int, np.ndarray | None]  # (result slot, object, pose, seed, task turn)
+
+
+def _worker_run(job: _Job) -> tuple[int, GraspTrialResult]:
+    i, k, T, s, turn = job
+    return i, _worker_world(k).run(T, s, task_turn=turn)
+
+
+def _run_jobs(objs: tuple[ObjectInstance, ...], jobs: list[_Job], cfg: GraspTrialConfig,
+              workers: int) -> list[GraspTrialResult]:
+    """Trials ``jobs`` on ``objs`` in spawned workers (or here with ``workers <= 1``), in job order."""
+    if workers <= 1 or len(jobs) <= 1:
+        worlds = {k: GraspTrialWorld(objs[k], cfg) for k in sorted({j[1] for j in jobs})}
+        return [worlds[k].run(T, s, task_turn=turn) for _, k, T, s, turn in jobs]
+    for obj in objs:
+        prepare_collision(obj.mesh, cfg.physics)  # workers only read the pieces (they cannot run CoACD)
+    ctx = mp.get_context("spawn")
+    out: list[GraspTrialResult | None] = [None] * len(jobs)
+    with ctx.Pool(workers, initializer=_worker_init, initargs=(objs, cfg)) as pool:
+        for i, res in pool.imap_unordered(_worker_run, jobs, chunksize=max(1, len(jobs) // (4 * workers))):
+            out[i] = res
+    return [r for r in out if r is not None]
 
 
 def run_grasp_trials(
@@ -413,17 +442,32 @@ def run_grasp_trials(
     re-import the main module)."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     ids = np.arange(len(poses)) if indices is None else np.asarray(indices)
-    jobs = [(i, poses[i], trial_seed(seed, int(ids[i]))) for i in range(len(poses))]
-    if workers <= 1 or len(jobs) <= 1:
-        world = GraspTrialWorld(obj, cfg)
-        return [world.run(T, s) for _, T, s in jobs]
-    prepare_collision(obj.mesh, cfg.physics)  # workers only read the pieces (they cannot run CoACD)
-    ctx = mp.get_context("spawn")
-    out: list[GraspTrialResult | None] = [None] * len(jobs)
-    with ctx.Pool(workers, initializer=_worker_init, initargs=(obj, cfg)) as pool:
-        for i, res in pool.imap_unordered(_worker_run, jobs, chunksize=max(1, len(jobs) // (4 * workers))):
-            out[i] = res
-    return [r for r in out if r is not None]
+    jobs: list[_Job] = [(i, 0, poses[i], trial_seed(seed, int(ids[i])), None) for i in range(len(poses))]
+    return _run_jobs((obj,), jobs, cfg, workers)
+
+
+def run_instance_grasp_trials(
+    objs: tuple[ObjectInstance, ...],
+    poses: np.ndarray,
+    cfg: GraspTrialConfig = GraspTrialConfig(),
+    seed: int = 0,
+    workers: int = 2,
+    task_turn: np.ndarray | None = None,
+) -> np.ndarray:
+    """Every hand pose ``(N, 4, 4)`` (object frame) on every object of ``objs`` (instances of one
+    category, all in its canonical frame), each trial turned by ``task_turn`` after the hold
+    (see ``GraspTrialWorld.run``). Returns the ``(N, len(objs))`` success matrix; trial (i, k)
+    is seeded by ``(seed, i, k)`` whatever ``workers``."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    turn = None if task_turn is None else np.asarray(task_turn, dtype=np.float64)
+    pairs = [(i, k) for i in range(len(poses)) for k in range(len(objs))]
+    jobs: list[_Job] = [(j, k, poses[i], int(np.random.SeedSequence([seed, i, k]).generate_state(1)[0]), turn)
+                        for j, (i, k) in enumerate(pairs)]
+    res = _run_jobs(tuple(objs), jobs, cfg, workers)
+    out = np.zeros((len(poses), len(objs)), dtype=bool)
+    for (i, k), r in zip(pairs, res):
+        out[i, k] = r.success
+    return out
 
 
 @dataclass(frozen=True)
