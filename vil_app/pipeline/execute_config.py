@@ -147,7 +147,11 @@ class ExecuteConfig:
     a 5 cm search radius, an 8.1 cm shift the look had found was dropped and the bottle poured
     outside the bowl. With 10 cm and 8 cm: 6 trials each of the four tasks, seed 0, 2026-12-18, the
     same outcomes in pour_mug, place_mug and place_bottle, one more pour_bottle success.)"""
-    max_in_hand_turn_deg: float = 45.0
+    max_in_hand_turn_deg: float = 75.0
+    """A located turn beyond this (deg) is not trusted. A handle-held mug can hang tilted in the
+    hand: in place_mug trials 14 and 17 of seed 0 (2026-12-24) it reached the goal tilted 61 and
+    47 deg, the look found turns of 61 and 53 deg, the 45 deg limit discarded them, and the mug
+    was set down on its side; with 75 both were corrected and placed upright."""
     held: HeldObjectConfig = field(default_factory=lambda: HeldObjectConfig(search_radius_m=0.08))
     """Locating the source in the hand (search radius about the prediction, ICP)."""
     final_seconds: float = 1.0
