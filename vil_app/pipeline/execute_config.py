@@ -119,11 +119,14 @@ class ExecuteConfig:
     """The source pushed farther than this (m) by the approach: the trial fails as collision_at_approach."""
     lift_check_height: float = 0.05
     """Grasp success: the source rose at least this much above its start and moves with the hand."""
-    max_grasp_drift_m: float = 0.05
-    """... and it shifted in the hand by less than this (m) during the lift. A smaller shift is
-    corrected above the goal, where the robot looks at the source in its hand (``locate_in_hand``);
-    with 3 cm, two pour_mug and place_bottle trials of 8 had failed as slipped_in_hand at 3.1 and
-    3.2 cm, the source lifted 7 cm."""
+    max_grasp_drift_m: float = 0.10
+    """... and it shifted in the hand by less than this (m) during the lift: as far as the look
+    above the goal corrects (``max_in_hand_shift``, ``locate_in_hand``). A mug closed on by its
+    handle swings 5-9 cm as its weight comes on and then hangs in the hand; with 5 cm (the limit
+    until 2026-12-24) 6 of 48 trials of seed 0 stopped there as ``slipped_in_hand``, lifted 8-15
+    cm; carried on, 4 of them were corrected above the goal and succeeded, one was dropped on
+    the way and one set down on its side. Each trial's shift is ``grasp_drift_m`` in the report,
+    so G under the 5 cm rule can be recomputed."""
     vmp_waypoints: int = 14
     check_height: float = 0.06
     """The transport ends at least this far (m) above the goal; from there a straight line to the goal."""
