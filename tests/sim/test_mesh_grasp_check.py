@@ -133,3 +133,23 @@ def test_thresholds_that_would_quietly_change_every_check_are_refused(override: 
         load_config(ExecuteConfig, None, [override])
     # None switches the loose-lift deferral off, which is allowed
     assert load_config(ExecuteConfig, None, ["grasp_check.max_lift_shift=null"]).grasp_check.max_lift_shift is None
+
+
+def test_the_simulated_mass_follows_the_given_solid_volume() -> None:
+    """A reconstruction's thin walls make it light; given the volume of material it should have,
+    the check's body weighs that much (here 3 times the capsule's own), inertia alike."""
+    table = 0.75
+    mesh = _capsule_in_world(0.55, -0.2, table)
+    T_world_base = make_T(t=[0.55, -0.2, table + 0.008])
+    plain = MeshGraspChecker(mesh, LIGHT, "right", table)
+    vol = float(plain.obj.mesh.volume)
+    heavy = MeshGraspChecker(mesh, LIGHT, "right", table, solid_volume=3.0 * vol)
+    assert plain.mass_scale == 1.0 and np.isclose(heavy.mass_scale, 3.0)
+    bodies = []
+    for c in (plain, heavy):
+        assert c.check(T_world_base @ SIDE, 0).success
+        assert c._world is not None
+        bodies.append(c._world.body)
+    assert np.isclose(bodies[0].mass, vol * 400.0, rtol=1e-3)
+    assert np.isclose(bodies[1].mass, 3.0 * bodies[0].mass, rtol=1e-3)
+    assert np.allclose(bodies[1].inertia, 3.0 * np.asarray(bodies[0].inertia), rtol=1e-3)

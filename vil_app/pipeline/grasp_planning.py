@@ -195,8 +195,16 @@ class GraspPlanner:
         z_table = float(c_src[2] - seen.table.height(c_src[None])[0] / seen.table.normal[2])  # under the source
         try:
             target_hull = trimesh.PointCloud(done.target.points).convex_hull
-            return MeshGraspChecker(done.source_mesh, self.cfg.grasp_check, self.side, z_table, seed=self.index,
-                                    obstacles_world=(target_hull,))
+            solid = None
+            if self.cfg.grasp_check.mass == "category_fill":
+                from vil_app.objects import get_category
+
+                canon = get_category(self.skill.source_category).canonical().mesh
+                solid = float(done.source_mesh.convex_hull.volume * canon.volume / canon.convex_hull.volume)
+            checker = MeshGraspChecker(done.source_mesh, self.cfg.grasp_check, self.side, z_table, seed=self.index,
+                                       obstacles_world=(target_hull,), solid_volume=solid)
+            self.report.metrics["grasp_check_mass_scale"] = checker.mass_scale
+            return checker
         except VilError as e:
             self.report.metrics["grasp_check_error"] = str(e)
             if self.rec is not None:

@@ -503,6 +503,12 @@ class GraspCheckConfig:
     ``bench grasp-framework --trials 6`` at 6f6adb9 (place_mug and pour_mug; upright, without the
     evaluator, arbitrary), the four pushed over 5 cm (5.7-6.9 cm) all failed (three
     grasp_failed, one dropped_in_transport); those that succeeded had been pushed 4.6 cm at most."""
+    mass: Literal["reconstruction", "category_fill"] = "category_fill"
+    """The reconstruction's simulated mass: its own volume, or its convex hull's times the
+    fraction of the category's canonical object's hull that is material. One-view mug
+    reconstructions have thin walls: their volume was 0.33-0.70 of the true mug's (median 0.55,
+    13 place_mug and pour_mug trials of seed 0, 2026-12-24), so the check lifted a mug half as
+    heavy as the one the robot then dropped."""
     trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
 
     def __post_init__(self) -> None:
@@ -534,11 +540,14 @@ class MeshGraspChecker:
     collision geometry is prepared on the first check."""
 
     def __init__(self, mesh_world: trimesh.Trimesh, cfg: GraspCheckConfig, side: str, table_height: float,
-                 seed: int = 0, obstacles_world: tuple[trimesh.Trimesh, ...] = ()) -> None:
+                 seed: int = 0, obstacles_world: tuple[trimesh.Trimesh, ...] = (),
+                 solid_volume: float | None = None) -> None:
         """``obstacles_world``: the other objects on the table (world-frame meshes, e.g. the
         target's completion); a grasp whose closed hand touches one fails (in one place_mug
         trial the index finger closed on the container beside the mug, and the robot lifted
-        nothing where the check without it had held)."""
+        nothing where the check without it had held). ``solid_volume`` (m^3): the object's
+        volume of material, if known better than the reconstruction's own (its mass and
+        inertia are scaled to it)."""
         z_cut = max(float(mesh_world.bounds[0][2]) + cfg.base_cut, table_height)
         lo, hi = mesh_world.bounds
         keep = trimesh.creation.box(bounds=[[lo[0] - 0.01, lo[1] - 0.01, z_cut], [hi[0] + 0.01, hi[1] + 0.01, hi[2] + 0.01]])
@@ -550,6 +559,12 @@ class MeshGraspChecker:
         cut.apply_translation(-self.T_world_ref[:3, 3])
         self.obj = ObjectInstance("reconstruction", "reconstruction", cut, {})
         self.trial_cfg = replace(cfg.trial, side=side, on_table=True)
+        self.mass_scale = 1.0
+        if solid_volume is not None and solid_volume > 0 and cut.volume > 0:
+            self.mass_scale = float(solid_volume / cut.volume)
+            physics = cfg.trial.physics
+            self.trial_cfg = replace(self.trial_cfg, physics=replace(
+                physics, object_density=physics.object_density * self.mass_scale))
         T_ref_world = invert_T(self.T_world_ref)
         self.obstacles = tuple(m.copy().apply_transform(T_ref_world) for m in obstacles_world)
         self.seed = seed
