@@ -158,6 +158,7 @@ class Executor:
         self.hand = load_hand(side=self.side)  # type: ignore[arg-type]
         self._arm_spheres: Any = None
         self._canonical_checker: Any = None
+        self._canonical_mesh: Any = None
         self.T_palm_hand = palm_offset(self.hand)
         self.t_offset = 0.0
         self.demo_scene = None
@@ -274,14 +275,20 @@ class Executor:
         swap = cost(b, 0) + cost(a, 1)
         return (a, b) if keep <= swap else (b, a)
 
+    def _canonical_source(self) -> Any:
+        """The source category's canonical mesh (built once per executor)."""
+        from vil_app.objects import get_category
+
+        if self._canonical_mesh is None:
+            self._canonical_mesh = get_category(self.skill.source_category).canonical().mesh
+        return self._canonical_mesh
+
     def _learned_overlap(self, T_canon_hand: np.ndarray) -> np.ndarray:
         """(N,) how deep the open hand of each learned grasp overlaps the canonical object (m)."""
         from vil_app.grasping.collision import HandCollisionChecker
-        from vil_app.objects import get_category
 
         if self._canonical_checker is None:
-            self._canonical_checker = HandCollisionChecker(get_category(self.skill.source_category).canonical().mesh,
-                                                           self.hand)
+            self._canonical_checker = HandCollisionChecker(self._canonical_source(), self.hand)
         return self._canonical_checker.penetration(T_canon_hand)
 
     def _feasible(self, mesh: Any, T_world_hand: np.ndarray, table: Any, allowance: np.ndarray | float = 0.0
@@ -401,8 +408,10 @@ class Executor:
         cands = self._grasp_candidates(sim, seen, done, tcfg, rng, index, report, lap)
         goals = self._goal_options(seen, done, cands, tcfg, index)
         lap("placement")
+        canon = self._canonical_source() if cfg.grasp_check.mass == "category_fill" else None
         planner = GraspPlanner(cfg, skill, sim, self.hand, self.T_palm_hand,
-                               lambda points: self._arm_checker(sim, points, seen.table), self.rec, index, report)
+                               lambda points: self._arm_checker(sim, points, seen.table), self.rec, index, report,
+                               canonical_source=canon)
         plan = planner.plan(seen, done, cands, goals)
         lap("motion_planning")
         if plan is None:

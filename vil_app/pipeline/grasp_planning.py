@@ -84,9 +84,14 @@ class GraspPlanner:
     """Plans one trial's grasp and motion; every rejection is counted in ``report.metrics``."""
 
     def __init__(self, cfg: ExecuteConfig, skill: Any, sim: Any, hand: Any, T_palm_hand: np.ndarray,
-                 arm_checker: Callable[[np.ndarray], Any], rec: Any, index: int, report: TrialReport) -> None:
-        """``arm_checker(points)``: the arm's links checked against those world points and the table."""
+                 arm_checker: Callable[[np.ndarray], Any], rec: Any, index: int, report: TrialReport,
+                 canonical_source: trimesh.Trimesh | None = None) -> None:
+        """``arm_checker(points)``: the arm's links checked against those world points and the
+        table. ``canonical_source``: the source category's canonical mesh, whose material
+        fraction of its convex hull weighs the reconstruction in the grasp check
+        (``GraspCheckConfig.mass``); None: the reconstruction weighs its own volume."""
         self.cfg, self.skill, self.sim, self.hand, self.rec = cfg, skill, sim, hand, rec
+        self.canonical_source = canonical_source
         self.side = skill.hand_side
         self.off, self.inv_off = T_palm_hand, invert_T(T_palm_hand)
         self.arm_checker, self.index, self.report = arm_checker, index, report
@@ -196,10 +201,8 @@ class GraspPlanner:
         try:
             target_hull = trimesh.PointCloud(done.target.points).convex_hull
             solid = None
-            if self.cfg.grasp_check.mass == "category_fill":
-                from vil_app.objects import get_category
-
-                canon = get_category(self.skill.source_category).canonical().mesh
+            if self.canonical_source is not None:
+                canon = self.canonical_source
                 solid = float(done.source_mesh.convex_hull.volume * canon.volume / canon.convex_hull.volume)
             checker = MeshGraspChecker(done.source_mesh, self.cfg.grasp_check, self.side, z_table, seed=self.index,
                                        obstacles_world=(target_hull,), solid_volume=solid)
