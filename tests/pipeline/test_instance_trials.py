@@ -26,3 +26,16 @@ def test_instance_trials_round_trip(tmp_path) -> None:
     back = InstanceTrials.load(tmp_path)
     assert (back.success == s).all() and back.instances == ("a", "b", "c")
     assert np.allclose(back.rate, [2 / 3, 0.0])
+
+
+def test_bad_instance_settings_are_refused() -> None:
+    import pytest
+
+    from vil_app.config import load_config
+    from vil_app.errors import VilError
+    from vil_app.pipeline.learn_config import LearnConfig
+
+    for bad in ("gmm.instance_trials=-1", "gmm.instance_min_rate=1.5", "gmm.instance_min_kept=0"):
+        with pytest.raises(VilError, match="GmmConfig"):
+            load_config(LearnConfig, None, [bad])
+    assert load_config(LearnConfig, None, ["gmm.instance_trials=3"]).gmm.instance_trials == 3

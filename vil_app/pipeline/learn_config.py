@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from vil_app.errors import VilError
 from vil_app.grasping.antipodal import AntipodalConfig
 from vil_app.grasping.discriminate import DiscriminateConfig
 from vil_app.grasping.hand_model import DEFAULT_HAND
@@ -118,6 +119,12 @@ class GmmConfig:
     instance_min_rate: float = 0.75
     instance_min_kept: int = 6
     """Where fewer grasps reach ``instance_min_rate``, the GMM is fitted to this many best."""
+
+    def __post_init__(self) -> None:
+        if self.instance_trials < 0 or self.instance_min_kept < 1 or not 0.0 <= self.instance_min_rate <= 1.0:
+            raise VilError("config GmmConfig: instance_trials must be >= 0, instance_min_kept >= 1 and "
+                           f"instance_min_rate in [0, 1], got {self.instance_trials!r}, {self.instance_min_kept!r} "
+                           f"and {self.instance_min_rate!r}")
     similarity_ratio: float | None = 1.6
     """Only task-relevant grasps whose pose-descriptor distance to the demo grasp is at most this
     many times the most demo-like one's enter the GMM (``discriminate.most_demo_like``; None: all).
