@@ -37,3 +37,67 @@ def test_nothing_visible_gives_none() -> None:
     depth = np.zeros((K.height, K.width), np.float32)
     model = np.random.default_rng(0).normal(size=(500, 3)) * 0.03 + [0.6, -0.1, 1.0]
     assert locate_held_object(depth, K, T_wc, model, []) is None
+
+
+def _cup() -> trimesh.Trimesh:
+    wall = trimesh.creation.annulus(r_min=0.035, r_max=0.042, height=0.10)
+    return trimesh.util.concatenate([wall, trimesh.creation.box([0.02, 0.06, 0.01], make_T(t=[0.05, 0.0, 0.02]))])
+
+
+def _bottle() -> trimesh.Trimesh:
+    return trimesh.creation.cylinder(radius=0.03, height=0.22, sections=48)
+
+
+def test_an_object_that_slid_past_the_local_search_is_found_by_the_wide_one() -> None:
+    from vil_app.perception.scene import TableConfig, TablePlane
+
+    bottle = _bottle()
+    T_pred = make_T(t=[0.6, -0.1, 1.0])
+    T_true = make_T(rotvec_to_matrix(np.radians(8.0) * np.array([0.0, 1.0, 0.0])), [0.6, -0.1, 0.91])  # 9 cm down
+    K = Intrinsics.azure_kinect_nfov()
+    T_wc = look_at(np.array([0.1, -0.5, 1.5]), T_pred[:3, 3], np.array([0.0, 0.0, 1.0]))
+    table = trimesh.creation.box([1.5, 1.5, 0.02], make_T(t=[0.6, -0.1, 0.72]))
+    frame = render_rgbd([SceneObject("bottle", bottle, T_true, instance_id=1),
+                         SceneObject("table", table, np.eye(4), instance_id=2)], K, T_wc)
+    model = np.asarray(trimesh.sample.sample_surface(bottle, 3000, seed=0)[0]) + T_pred[:3, 3]
+    plane = TablePlane(np.array([0.0, 0.0, 1.0]), -0.73, np.eye(4), np.zeros((0, 2)), 0.0, TableConfig())
+    est = locate_held_object(frame.depth, K, T_wc, model, [], table=plane)
+    assert est is not None and est.hypothesis == "wide"
+    T_est = est.T_correction @ T_pred
+    assert np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]) < 0.01
+    axis_est, axis_true = T_est[:3, 2], T_true[:3, 2]
+    assert np.degrees(np.arccos(min(1.0, abs(axis_est @ axis_true)))) < 5.0
+
+
+def test_the_view_tells_the_true_pose_from_a_turned_or_shifted_one() -> None:
+    from vil_app.perception.single_view import view_consistency
+
+    cup = _cup()
+    T_true = make_T(rotvec_to_matrix(np.radians(20.0) * np.array([1.0, 0.0, 0.0])), [0.6, -0.1, 1.0])
+    K = Intrinsics.azure_kinect_nfov()
+    T_wc = look_at(np.array([0.1, -0.3, 1.5]), T_true[:3, 3], np.array([0.0, 0.0, 1.0]))
+    frame = render_rgbd([SceneObject("cup", cup, T_true, instance_id=1)], K, T_wc)
+    surface = np.asarray(trimesh.sample.sample_surface(cup, 4000, seed=1)[0])
+    observed = surface @ T_true[:3, :3].T + T_true[:3, 3]
+
+    def score(T: np.ndarray) -> float:
+        return view_consistency(frame.depth, K, T_wc, surface @ T[:3, :3].T + T[:3, 3], observed, 0.015, 2)
+
+    turned = T_true @ make_T(rotvec_to_matrix(np.radians(90.0) * np.array([0.0, 1.0, 0.0])))
+    shifted = make_T(T_true[:3, :3], T_true[:3, 3] + [0.0, 0.0, 0.04])
+    assert score(T_true) > 0.8
+    assert score(turned) < score(T_true) - 0.2
+    assert score(shifted) < score(T_true) - 0.2
+
+
+def test_a_correct_prediction_is_kept() -> None:
+    cup = _cup()
+    T_pred = make_T(rotvec_to_matrix(np.radians(-15.0) * np.array([0.0, 1.0, 0.0])), [0.6, -0.1, 1.0])
+    K = Intrinsics.azure_kinect_nfov()
+    T_wc = look_at(np.array([0.1, -0.1, 1.5]), T_pred[:3, 3], np.array([0.0, 0.0, 1.0]))
+    frame = render_rgbd([SceneObject("cup", cup, T_pred, instance_id=1)], K, T_wc)
+    surface = np.asarray(trimesh.sample.sample_surface(cup, 3000, seed=2)[0])
+    est = locate_held_object(frame.depth, K, T_wc, surface @ T_pred[:3, :3].T + T_pred[:3, 3], [])
+    assert est is not None and est.consistency > 0.8
+    assert np.linalg.norm(est.T_correction[:3, 3]) < 0.01
+    assert rotation_angle_deg(est.T_correction[:3, :3], np.eye(3)) < 3.0

@@ -12,7 +12,14 @@ import numpy as np
 import trimesh
 
 from vil_app.errors import VilError
-from vil_app.perception.scene import TableConfig, TablePlane, estimate_table, icp_point_to_point, pointmap_world
+from vil_app.perception.scene import (
+    TableConfig,
+    TablePlane,
+    estimate_table,
+    icp_point_to_point,
+    pointmap_world,
+    project,
+)
 from vil_app.rendering.camera import Intrinsics
 
 
@@ -171,18 +178,72 @@ class HeldObjectConfig:
     icp_fine_dist_m: float = 0.01
     icp_iterations: int = 40
     min_points: int = 40
+    wide_search_m: float = 0.15
+    """The wide search: points this close to the predicted surface (and off the robot, the
+    target and the table) are the held object wherever it slid to in the hand."""
+    wide_turns_deg: float = 45.0
+    """... registered from the prediction and from the prediction turned this much either way
+    about each world axis (through its centre), each shifted onto the points' centroid."""
+    table_margin_m: float = 0.01
+    consistency_tol_m: float = 0.015
+    """Depths within this of the hypothesised surface agree with it (the depth noise and the
+    reconstruction's error)."""
+    consistency_block_px: int = 2
+    """The view is compared in blocks of this many pixels square (model points are sparse)."""
+    wide_margin: float = 0.05
+    """A wide-search hypothesis wins only where it explains the view by this much more than the
+    prediction and ICP from it (near the prediction is likelier; a cup's turn about its own axis
+    scored within 0.01 either way)."""
 
 
 @dataclass(frozen=True)
 class HeldObjectEstimate:
     """``T_correction``: the world motion that takes the predicted object pose to the observed one
     (identity = the object sits in the hand as planned); ``n_points`` observed points used;
-    ``fitness`` share of them matched by the model within ``icp_fine_dist_m``."""
+    ``fitness`` share of them matched by the model within ``icp_fine_dist_m``; ``consistency``
+    the view's agreement with the located model (:func:`view_consistency`); ``hypothesis`` which
+    start won (``predicted``, ``local`` or ``wide``)."""
 
     T_correction: np.ndarray
     n_points: int
     fitness: float
     rmse: float
+    consistency: float = float("nan")
+    hypothesis: str = "local"
+
+
+def view_consistency(depth_m: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray, model_world: np.ndarray,
+                     observed_world: np.ndarray, tol: float, block: int) -> float:
+    """How well a hypothesised object surface explains one depth view, in [0, 1]: over the image
+    blocks the model covers (nearest model point per block) and those the held object's observed
+    points cover, the share where the view sees the model's surface (within ``tol``), against
+    those where the view sees through it (depth behind the model: the object is not there) and
+    observed points the model leaves unexplained. Blocks where something nearer hides the model
+    (the hand) count for neither. Render-and-compare on points, which is what ICP's one-sided
+    fitness (observed onto model) cannot tell: a model turned away from the view still fits."""
+    h, w = depth_m.shape
+    hb, wb = h // block, w // block
+    d = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, np.inf)[: hb * block, : wb * block]
+    seen = d.reshape(hb, block, wb, block).min(axis=(1, 3)).ravel()
+
+    def keys(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        uv, z = project(points, K, T_world_cam)
+        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < wb * block) & (uv[:, 1] < hb * block)
+        b = (uv[ok] // block).astype(np.int64)
+        return b[:, 1] * wb + b[:, 0], z[ok]
+
+    k_m, z_m = keys(model_world)
+    zbuf = np.full(hb * wb, np.inf)
+    np.minimum.at(zbuf, k_m, z_m)
+    cover = np.isfinite(zbuf)
+    ds, dm = seen[cover], zbuf[cover]
+    agree = int(np.count_nonzero(np.abs(ds - dm) < tol))
+    through = int(np.count_nonzero(np.isfinite(ds) & (ds > dm + tol)))
+    k_o, _ = keys(observed_world)
+    k_o = np.unique(k_o)
+    unexplained = int(np.count_nonzero(~cover[k_o]))
+    total = agree + through + unexplained
+    return agree / total if total else 0.0
 
 
 def locate_held_object(
@@ -193,34 +254,84 @@ def locate_held_object(
     robot_meshes: list[trimesh.Trimesh],
     exclude_points: np.ndarray | None = None,
     cfg: HeldObjectConfig = HeldObjectConfig(),
+    table: TablePlane | None = None,
 ) -> HeldObjectEstimate | None:
     """Where the held object really is: the view's points off the robot (self-filter with its
-    link meshes at the measured joints), near the predicted surface ``model_points`` (world) and
-    away from ``exclude_points``, registered to the prediction by ICP (Open3D, observed onto
-    model, so that only the visible part counts). ``None`` when too little of it is visible."""
-    import open3d as o3d
+    link meshes at the measured joints), off the table and away from ``exclude_points`` (the
+    target), near the predicted surface ``model_points`` (world), registered to the prediction
+    by ICP (Open3D, observed onto model, so that only the visible part counts). Three kinds of
+    hypothesis compete by :func:`view_consistency`: the prediction itself, ICP from it on the
+    points near it (``search_radius_m``), and ICP from turned and shifted starts on the points
+    of the wide search (an object that slid farther in the hand than the local search reaches).
+    ``None`` when too little of it is visible."""
     from scipy.spatial import cKDTree
 
     flat = pointmap_world(depth_m, K, T_world_cam).reshape(-1, 3)
     pts = flat[np.isfinite(flat).all(axis=1)]
     model = np.asarray(model_points, dtype=np.float64)
-    near = cKDTree(model).query(pts, distance_upper_bound=cfg.search_radius_m)[0] < cfg.search_radius_m
-    pts = pts[near]
+    dist = cKDTree(model).query(pts, distance_upper_bound=cfg.wide_search_m)[0]
+    keep = dist < cfg.wide_search_m
+    pts, dist = pts[keep], dist[keep]
+    off = np.ones(len(pts), dtype=bool)
     if exclude_points is not None and len(exclude_points) and len(pts):
-        pts = pts[cKDTree(exclude_points).query(pts)[0] > cfg.exclude_margin_m]
+        off &= cKDTree(exclude_points).query(pts)[0] > cfg.exclude_margin_m
+    if table is not None and len(pts):
+        off &= table.height(pts) > cfg.table_margin_m
+    pts, dist = pts[off], dist[off]
     if len(pts):
-        pts = pts[~_self_filter(pts, robot_meshes, cfg.self_filter_margin_m)]
+        robot = _self_filter(pts, robot_meshes, cfg.self_filter_margin_m)
+        pts, dist = pts[~robot], dist[~robot]
     if len(pts) < cfg.min_points:
         return None
-    mod = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model))
-    # only the side of the prediction the camera can see: the back and inner walls would pull
-    # the visible surface onto them (hidden point removal, Katz et al. 2007)
-    cam = T_world_cam[:3, 3]
-    diameter = float(np.linalg.norm(model.max(axis=0) - model.min(axis=0)))
-    _, visible = mod.hidden_point_removal(cam, 100.0 * max(diameter, float(np.linalg.norm(model.mean(axis=0) - cam))))
-    if len(visible) >= cfg.min_points:
-        model = model[np.asarray(visible)]
-    T_obs, fitness, rmse = icp_point_to_point(pts, model, np.eye(4), cfg.icp_max_dist_m, cfg.icp_fine_dist_m,
-                                              cfg.icp_iterations)
-    # ICP moved the observation onto the prediction; the object moved the other way
-    return HeldObjectEstimate(np.linalg.inv(T_obs), len(pts), fitness, rmse)
+    near = pts[dist < cfg.search_radius_m]
+    centre = model.mean(axis=0)
+
+    def score(T: np.ndarray) -> float:
+        return view_consistency(depth_m, K, T_world_cam, model @ T[:3, :3].T + T[:3, 3], pts,
+                                cfg.consistency_tol_m, cfg.consistency_block_px)
+
+    def register(obs: np.ndarray, T_start: np.ndarray, coarse: float) -> tuple[np.ndarray, float, float]:
+        moved = model @ T_start[:3, :3].T + T_start[:3, 3]
+        vis = _facing_camera(moved, T_world_cam[:3, 3], cfg.min_points)
+        T_obs, fitness, rmse = icp_point_to_point(obs, model[vis], np.linalg.inv(T_start), coarse,
+                                                  cfg.icp_fine_dist_m, cfg.icp_iterations)
+        # ICP moved the observation onto the model; the object moved the other way
+        return np.linalg.inv(T_obs), fitness, rmse
+
+    from scipy.spatial.transform import Rotation
+
+    found: list[tuple[float, HeldObjectEstimate]] = []
+    if len(near) >= cfg.min_points:
+        fit = float(np.mean(cKDTree(model).query(near)[0] < cfg.icp_fine_dist_m))
+        found.append((score(np.eye(4)), HeldObjectEstimate(np.eye(4), len(near), fit, float("nan"), hypothesis="predicted")))
+        T, fit, rmse = register(near, np.eye(4), cfg.icp_max_dist_m)
+        found.append((score(T), HeldObjectEstimate(T, len(near), fit, rmse, hypothesis="local")))
+    a = np.radians(cfg.wide_turns_deg)
+    turns = [np.zeros(3)] + [s * a * e for e in np.eye(3) for s in (1.0, -1.0)]
+    for rv in turns:
+        R = Rotation.from_rotvec(rv).as_matrix()
+        T0 = np.eye(4)
+        T0[:3, :3] = R
+        T0[:3, 3] = centre - R @ centre
+        moved = model @ R.T + T0[:3, 3]
+        vis = _facing_camera(moved, T_world_cam[:3, 3], cfg.min_points)
+        T0[:3, 3] += pts.mean(axis=0) - moved[vis].mean(axis=0)
+        T, fit, rmse = register(pts, T0, 2.0 * cfg.icp_max_dist_m)
+        found.append((score(T), HeldObjectEstimate(T, len(pts), fit, rmse, hypothesis="wide")))
+    ranked = [(sc - (cfg.wide_margin if e.hypothesis == "wide" and len(found) > len(turns) else 0.0), sc, e)
+              for sc, e in found]
+    _, best_score, best = max(ranked, key=lambda f: f[0])
+    return HeldObjectEstimate(best.T_correction, best.n_points, best.fitness, best.rmse, best_score, best.hypothesis)
+
+
+def _facing_camera(points: np.ndarray, camera: np.ndarray, min_points: int) -> np.ndarray:
+    """Indices of the points on the side the camera sees (hidden point removal, Katz et al.
+    2007): the back and inner walls would pull the visible surface onto them. All points where
+    fewer than ``min_points`` would be left."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    diameter = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    _, visible = pcd.hidden_point_removal(camera, 100.0 * max(diameter, float(np.linalg.norm(points.mean(axis=0) - camera))))
+    visible = np.asarray(visible)
+    return visible if len(visible) >= min_points else np.arange(len(points))

@@ -23,6 +23,7 @@ from vil_app.config import save_config
 from vil_app.errors import VilError
 from vil_app.geometry.se3 import invert_T, make_T, remove_twist, rotation_angle_deg
 from vil_app.io import atomic_write_text
+from vil_app.perception.scene import TablePlane
 from vil_app.perception.single_view import locate_held_object
 from vil_app.pipeline.execute_config import ExecuteConfig
 from vil_app.pipeline.target_completion import complete_target
@@ -186,7 +187,7 @@ class Executor:
         return frame, depth, K, T_wc, robot_meshes
 
     def _correct_goal(self, sim: Any, rng: np.random.Generator, T_goal: np.ndarray, T_grasp: np.ndarray,
-                      src_cloud: np.ndarray, tgt_cloud: np.ndarray, report: TrialReport,
+                      src_cloud: np.ndarray, tgt_cloud: np.ndarray, table: TablePlane, report: TrialReport,
                       symmetry_axis: np.ndarray | None = None, key: str = "in_hand") -> tuple[np.ndarray, np.ndarray]:
         """Look at the held source, locate it (the grasp may have shifted it in the hand) and
         return the hand goal that brings it, as it is held now, to its planned goal.
@@ -205,7 +206,7 @@ class Executor:
         D0 = T_hand @ invert_T(T_grasp)
         model = src_cloud @ D0[:3, :3].T + D0[:3, 3]
         _, depth, K, T_wc, robot_meshes = self._head_view(sim, rng)
-        est = locate_held_object(depth, K, T_wc, model, robot_meshes, tgt_cloud, cfg.held)
+        est = locate_held_object(depth, K, T_wc, model, robot_meshes, tgt_cloud, cfg.held, table)
         if est is None:
             report.metrics[key] = "not_visible"
             return T_goal, T_grasp
@@ -222,7 +223,8 @@ class Executor:
             C = make_T(R, C[:3, :3] @ centre + C[:3, 3] - R @ centre)
         shift = float(np.linalg.norm(C[:3, :3] @ centre + C[:3, 3] - centre))
         turn = float(rotation_angle_deg(C[:3, :3], np.eye(3)))
-        report.metrics.update({f"{key}_shift_m": shift, f"{key}_turn_deg": turn, f"{key}_fitness": est.fitness})
+        report.metrics.update({f"{key}_shift_m": shift, f"{key}_turn_deg": turn, f"{key}_fitness": est.fitness,
+                               f"{key}_consistency": est.consistency, f"{key}_hypothesis": est.hypothesis})
         if shift > cfg.max_in_hand_shift or turn > cfg.max_in_hand_turn_deg or est.fitness < 0.5:
             report.metrics[key] = "implausible"
             return T_goal, T_grasp
@@ -418,7 +420,7 @@ class Executor:
             report.reason = "unreachable"
             return self._finish(report, sim)
         try:
-            done_motion = self._execute_plan(sim, rng, plan, done, cands, report)
+            done_motion = self._execute_plan(sim, rng, plan, done, cands, seen.table, report)
         except VilError as e:
             return self._fail(report, sim, "unreachable", e)
         if done_motion is None:
@@ -593,7 +595,7 @@ class Executor:
         return GoalOptions(T_world_tgt, options, [raises.index(o[3]) for o in options])
 
     def _execute_plan(self, sim: Any, rng: np.random.Generator, plan: TrialPlan, done: Completed,
-                      cands: Candidates, report: TrialReport) -> Executed | None:
+                      cands: Candidates, table: TablePlane, report: TrialReport) -> Executed | None:
         """Approach, close, lift (the grasp check: lifted and not slipping), transport with the
         held source located in the hand and the goal corrected, down to the goal. None (with
         ``report.reason``) where the grasp failed; a VilError where the arm could not follow."""
@@ -642,12 +644,13 @@ class Executor:
         axis = cands.T_world_canon[:3, 2] if cands.round_source else None
         T_held = T_grasp  # the grasp pose that says how the source sits in the hand
         if cfg.locate_in_hand and cfg.locate_after_lift and cands.round_source:
-            T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, report,
-                                                axis, key="in_hand_lifted")
+            T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, table,
+                                                report, axis, key="in_hand_lifted")
         T_from = sim.link_pose(f"{side}_palm")
         sim.track_arm(side, plan.q_transport, transport_durations(T_from, plan.transport, cfg))
         if cfg.locate_in_hand:
-            T_goal, _ = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, report, axis)
+            T_goal, _ = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, table, report,
+                                           axis)
         # down from above the goal: a straight line, a waypoint every 2 cm at least
         T_palm = sim.link_pose(f"{side}_palm")
         n_down = max(n, int(np.ceil(np.linalg.norm(T_goal[:3, 3] - T_palm[:3, 3]) / 0.02)))
