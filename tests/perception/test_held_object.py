@@ -101,3 +101,36 @@ def test_a_correct_prediction_is_kept() -> None:
     assert est is not None and est.consistency > 0.8
     assert np.linalg.norm(est.T_correction[:3, 3]) < 0.01
     assert rotation_angle_deg(est.T_correction[:3, :3], np.eye(3)) < 3.0
+
+
+def test_a_source_still_standing_is_told_from_a_lifted_one() -> None:
+    from vil_app.perception.scene import TableConfig, TablePlane, pointmap_world
+    from vil_app.perception.single_view import source_left_behind
+
+    cup = _cup()  # its foot at z = -0.05 in its frame
+    K = Intrinsics.azure_kinect_nfov()
+    table = trimesh.creation.box([1.5, 1.5, 0.02], make_T(t=[0.6, -0.1, 0.74]))
+    plane = TablePlane(np.array([0.0, 0.0, 1.0]), -0.75, np.eye(4), np.zeros((0, 2)), 0.0, TableConfig())
+    T_cup = make_T(t=[0.6, -0.1, 0.80])
+    T_wc = look_at(np.array([0.1, -0.1, 1.5]), T_cup[:3, 3], np.array([0.0, 0.0, 1.0]))
+    bowl = trimesh.creation.annulus(r_min=0.06, r_max=0.065, height=0.06)
+    T_bowl = make_T(t=[0.6, 0.12, 0.78])
+    scene = [SceneObject("table", table, np.eye(4), instance_id=1), SceneObject("bowl", bowl, T_bowl, instance_id=3)]
+    before = render_rgbd([*scene, SceneObject("cup", cup, T_cup, instance_id=2)], K, T_wc)
+    points = pointmap_world(before.depth, K, T_wc)
+    source = points[before.seg == 2]
+    target = points[before.seg == 3]
+    palm = trimesh.creation.box([0.09, 0.03, 0.10])
+    T_palm = make_T(t=[0.6, -0.1, 0.95])
+    robot = [SceneObject("robot/palm", palm, T_palm, instance_id=4)]
+    robot_meshes = [palm.copy().apply_transform(T_palm)]
+
+    still = render_rgbd([*scene, *robot, SceneObject("cup", cup, make_T(t=[0.61, -0.09, 0.80]), instance_id=2)], K, T_wc)
+    stayed, share = source_left_behind(still.depth, K, T_wc, source, plane, robot_meshes, target)
+    assert stayed and share > 0.6
+    pushed = render_rgbd([*scene, *robot, SceneObject("cup", cup, make_T(t=[0.55, -0.25, 0.80]), instance_id=2)],
+                         K, T_wc)
+    assert source_left_behind(pushed.depth, K, T_wc, source, plane, robot_meshes, target)[0]  # pushed 16 cm away
+    lifted = render_rgbd([*scene, *robot, SceneObject("cup", cup, make_T(t=[0.6, -0.1, 0.88]), instance_id=2)], K, T_wc)
+    stayed, share = source_left_behind(lifted.depth, K, T_wc, source, plane, robot_meshes, target)
+    assert not stayed and share < 0.1

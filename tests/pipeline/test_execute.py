@@ -58,9 +58,16 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
             assert t.metrics["grasp_check"] in ("held", "lifted", "dropped", "not_checked")
     data = json.loads((tmp_path / "run" / "report.json").read_text())
     assert data["trials"][0]["reason"] == t.reason
+    if "lift_m" in t.metrics:  # the hand closed and lifted: the robot looked for a source left behind
+        assert 1 <= t.metrics["grasp_attempts"] <= cfg.grasp_attempts
+        assert isinstance(t.metrics["first_attempt_grasp_success"], bool)
+        assert data["first_attempt_grasp_success"] == float(t.metrics["first_attempt_grasp_success"])
+        if t.metrics["grasp_attempts"] > 1:
+            assert t.metrics["attempt_1"].startswith("missed")
     ents = read_entity_paths(tmp_path / "run" / "execute.rrd")
     if t.metrics.get("grasp_checks", 0) > 0:  # the grasps tried on the reconstruction, coloured by outcome
-        ((pos, rgb),) = read_points(tmp_path / "run" / "execute.rrd", "/grasping/checked")
+        # one row per grasp attempt that checked grasps; the metrics are the last attempt's
+        *_, (pos, rgb) = read_points(tmp_path / "run" / "execute.rrd", "/grasping/checked")
         assert len(pos) == t.metrics["grasp_checks"]
         n_held = int(np.all(rgb == CHECK_COLOURS["held"], axis=1).sum())
         rejected = sum(v for r, v in t.metrics["candidates_rejected"].items() if r.startswith("sim_check:"))
@@ -110,7 +117,8 @@ def test_bench_grasp_framework_quick_resumes(skill_dir: Path, tmp_path: Path) ->
     res = row[QUICK_TASK]
     assert not res["reused"] and 0.0 <= res["R"] <= res["G"] <= 1.0
     assert sum(res["failure_reasons"].values()) == round((1.0 - res["R"]) * first["trials_per_task"])
-    assert row["mean"] == {"G": res["G"], "R": res["R"]}
+    assert row["mean"] == {"G": res["G"], "G_first_attempt": res["G_first_attempt"], "R": res["R"]}
+    assert res["G_first_attempt"] <= res["G"]  # the robot let go of no source it held
     # the quick learn is the tests' tiny learn: every stage came from the copied caches
     stats = yaml.safe_load((out / "skills" / f"{QUICK_TASK}_mimo4" / "skill.yaml").read_text())["statistics"]
     assert stats and all(v["cached"] for v in stats.values())

@@ -116,7 +116,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 50) -> dict[str, An
                 continue
             times = [sum(t.timings.values()) for t in rep.trials]
             per_task[task] = {
-                "G": rep.grasp_rate, "R": rep.rearrange_rate, "failure_reasons": rep.failure_reasons(),
+                "G": rep.grasp_rate, "G_first_attempt": rep.first_attempt_grasp_rate, "R": rep.rearrange_rate,
+                "failure_reasons": rep.failure_reasons(),
                 "seconds_per_trial": float(np.mean(times)) if times else None,
                 "stage_seconds": {k: float(np.mean([t.timings.get(k, 0.0) for t in rep.trials]))
                                   for k in (rep.trials[0].timings if rep.trials else {})},
@@ -127,6 +128,8 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 50) -> dict[str, An
         # a task whose skill could not be learned (or run) counts as 0 / 0 in the mean
         vals = list(per_task.values())
         per_task["mean"] = {"G": float(np.mean([v.get("G", 0.0) for v in vals])) if vals else None,
+                            "G_first_attempt": float(np.mean([v.get("G_first_attempt", v.get("G", 0.0)) for v in vals]))
+                            if vals else None,
                             "R": float(np.mean([v.get("R", 0.0) for v in vals])) if vals else None}
         results["settings"][name] = per_task
 
@@ -150,6 +153,9 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 50) -> dict[str, An
     console = Console()
     console.print(table)
     for name, row in results["settings"].items():
+        if row.get("mean", {}).get("G_first_attempt") is not None:
+            console.print(f"{name}: grasp success of first attempts (the paper's protocol) "
+                          f"{row['mean']['G_first_attempt']:.2f}, with a second attempt {row['mean']['G']:.2f}")
         for task, v in row.items():
             if isinstance(v, dict) and v.get("failure_reasons"):
                 console.print(f"{name} / {task}: failures {v['failure_reasons']}")

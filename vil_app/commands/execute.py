@@ -44,7 +44,8 @@ def register(app: typer.Typer) -> None:
             t.add_row(str(r.index), r.source, r.target, "ok" if r.grasp_success else "fail",
                       "ok" if r.rearrange_success else "fail", r.reason, f"{sum(r.timings.values()):.1f}")
         console.print(t)
-        console.print(f"grasp success {report.grasp_rate:.2f}, rearrangement success {report.rearrange_rate:.2f}; "
+        console.print(f"grasp success {report.grasp_rate:.2f} (first attempts {report.first_attempt_grasp_rate:.2f}), "
+                      f"rearrangement success {report.rearrange_rate:.2f}; "
                       f"failure reasons: {report.failure_reasons() or 'none'}")
         console.print(f"report: {out_dir / 'report.json'}")
         console.print(f"recording: vil-app view {out_dir / 'execute.rrd'}  (add --web on a machine without a display)")

@@ -335,3 +335,53 @@ def _facing_camera(points: np.ndarray, camera: np.ndarray, min_points: int) -> n
     _, visible = pcd.hidden_point_removal(camera, 100.0 * max(diameter, float(np.linalg.norm(points.mean(axis=0) - camera))))
     visible = np.asarray(visible)
     return visible if len(visible) >= min_points else np.arange(len(points))
+
+
+@dataclass(frozen=True)
+class LeftBehindConfig:
+    """Telling, after a lift, whether the source stayed on the table (the grasp missed it)."""
+
+    band_m: tuple[float, float] = (0.01, 0.04)
+    """Heights above the table (m) looked at: the source's foot. A source that was lifted (at
+    least ``ExecuteConfig.lift_check_height``, 5 cm) has left this band."""
+    cluster_eps_m: float = 0.015
+    """The band's points are clustered (DBSCAN, Open3D): a source the missed grasp pushed or
+    knocked over is looked for wherever it lies, and flying pixels do not add up."""
+    min_share: float = 0.3
+    """The source stayed where the largest cluster has at least this share of the points its
+    foot had before the grasp."""
+    self_filter_margin_m: float = 0.015
+    exclude_margin_m: float = 0.015
+
+
+def source_left_behind(depth_m: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray, source_before: np.ndarray,
+                       table: TablePlane, robot_meshes: list[trimesh.Trimesh], exclude_points: np.ndarray,
+                       cfg: LeftBehindConfig = LeftBehindConfig()) -> tuple[bool, float]:
+    """Whether the source is still on the table after a lift: the largest cluster of points in
+    the foot band, off the robot and away from ``exclude_points`` (the target), against the
+    source's points in that band before the grasp (``source_before``). The robot's own check
+    (its camera, its joints), for deciding to grasp again; returns (stayed, share). (A thumb
+    that met a mug's side pushed it 20 cm across the table as the hand closed.)"""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    lo, hi = cfg.band_m
+    before = np.asarray(source_before, dtype=np.float64)
+    h_before = table.height(before)
+    n_before = int(np.count_nonzero((h_before > lo) & (h_before < hi)))
+    if n_before == 0:
+        return False, 0.0
+    flat = pointmap_world(depth_m, K, T_world_cam).reshape(-1, 3)
+    pts = flat[np.isfinite(flat).all(axis=1)]
+    h = table.height(pts)
+    pts = pts[(h > lo) & (h < hi)]
+    if len(pts) and len(exclude_points):
+        pts = pts[cKDTree(exclude_points).query(pts)[0] > cfg.exclude_margin_m]
+    if len(pts):
+        pts = pts[~_self_filter(pts, robot_meshes, cfg.self_filter_margin_m)]
+    if len(pts) == 0:
+        return False, 0.0
+    labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).cluster_dbscan(cfg.cluster_eps_m, 5))
+    largest = int(np.bincount(labels[labels >= 0]).max()) if np.any(labels >= 0) else 0
+    share = largest / n_before
+    return share >= cfg.min_share, float(share)

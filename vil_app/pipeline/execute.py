@@ -11,10 +11,11 @@ closing, task motion, release -> grasp and rearrangement checks.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import trimesh
@@ -43,7 +44,7 @@ if TYPE_CHECKING:
 
 
 class _Laps:
-    """Wall time of each stage since the previous lap (s)."""
+    """Wall time of each stage since the previous lap (s), summed over a trial's grasp attempts."""
 
     def __init__(self) -> None:
         self.timings: dict[str, float] = {}
@@ -51,7 +52,7 @@ class _Laps:
 
     def __call__(self, name: str) -> None:
         now = time.perf_counter()
-        self.timings[name] = round(now - self.t0, 3)
+        self.timings[name] = round(self.timings.get(name, 0.0) + now - self.t0, 3)
         self.t0 = now
 
 
@@ -118,6 +119,22 @@ def transport_durations(T_from: np.ndarray, poses: list[np.ndarray], cfg: Execut
     if cfg.transport_timing == "uniform":
         return [cfg.transport_seconds / len(poses)] * len(poses)
     return durations_by_length(T_from, poses, cfg.transport_seconds, cfg.transport_turn_radius)
+
+
+def _after_missed(cands: Candidates, missed: list[np.ndarray], distance: float) -> Candidates:
+    """``cands`` with the candidates near a grasp that missed (poses in the source's frame;
+    position within ``distance`` m, approach within 30 deg) moved to the end of the order."""
+    if not missed:
+        return cands
+    T_canon = invert_T(cands.T_world_canon)[None] @ cands.T
+    near = np.zeros(len(cands.T), dtype=bool)
+    for M in missed:
+        close = np.linalg.norm(T_canon[:, :3, 3] - M[:3, 3], axis=1) < distance
+        aligned = T_canon[:, :3, 2] @ M[:3, 2] > np.cos(np.radians(30.0))
+        near |= close & aligned
+    order = np.asarray(cands.order)
+    order = np.concatenate([order[~near[order]], order[near[order]]])
+    return dataclasses.replace(cands, order=order)
 
 
 def _rr() -> Any:
@@ -396,39 +413,52 @@ class Executor:
         if report.reason:
             return self._finish(report, sim)
         lap("scene")
-        try:
-            seen = self._perceive(sim, rng)
-        except VilError as e:
-            return self._fail(report, sim, "segmentation_failed", e)
-        lap("perception")
-        try:
-            done = self._complete(seen, index, report)
-        except VilError as e:  # a field that finds nothing in the view: this trial fails, the run goes on
-            return self._fail(report, sim, "reconstruction_failed", e)
-        lap("reconstruction")
-        tcfg = self._transfer_config(rng)
-        cands = self._grasp_candidates(sim, seen, done, tcfg, rng, index, report, lap)
-        goals = self._goal_options(seen, done, cands, tcfg, index)
-        lap("placement")
-        canon = self._canonical_source() if cfg.grasp_check.mass == "category_fill" else None
-        planner = GraspPlanner(cfg, skill, sim, self.hand, self.T_palm_hand,
-                               lambda points: self._arm_checker(sim, points, seen.table), self.rec, index, report,
-                               canonical_source=canon)
-        plan = planner.plan(seen, done, cands, goals)
-        lap("motion_planning")
-        if plan is None:
-            report.reason = "unreachable"
+        missed: list[np.ndarray] = []  # grasps (source frame) the robot saw miss, for the next attempt
+        for attempt in range(1, cfg.grasp_attempts + 1):
+            report.metrics["grasp_attempts"] = attempt
+            try:
+                seen = self._perceive(sim, rng)
+            except VilError as e:
+                return self._fail(report, sim, "segmentation_failed", e)
+            lap("perception")
+            try:
+                done = self._complete(seen, index, report)
+            except VilError as e:  # a field that finds nothing in the view: this trial fails, the run goes on
+                return self._fail(report, sim, "reconstruction_failed", e)
+            lap("reconstruction")
+            tcfg = self._transfer_config(rng)
+            cands = self._grasp_candidates(sim, seen, done, tcfg, rng, index, report, lap)
+            cands = _after_missed(cands, missed, cfg.missed_grasp_distance)
+            goals = self._goal_options(seen, done, cands, tcfg, index)
+            lap("placement")
+            canon = self._canonical_source() if cfg.grasp_check.mass == "category_fill" else None
+            planner = GraspPlanner(cfg, skill, sim, self.hand, self.T_palm_hand,
+                                   lambda points, table=seen.table: self._arm_checker(sim, points, table), self.rec,
+                                   index, report,
+                                   canonical_source=canon)
+            plan = planner.plan(seen, done, cands, goals)
+            lap("motion_planning")
+            if plan is None:
+                report.reason = "unreachable"
+                return self._finish(report, sim)
+            try:
+                q_start = sim.chain_q(self.side)
+                done_motion = self._execute_plan(sim, rng, plan, done, cands, seen, report,
+                                                 last_attempt=attempt == cfg.grasp_attempts)
+            except VilError as e:
+                return self._fail(report, sim, "unreachable", e)
+            lap("execution")
+            if done_motion == "missed":
+                missed.append(invert_T(cands.T_world_canon) @ plan.T_grasp)
+                self._back_off(sim, plan, q_start, report)
+                lap("back_off")
+                continue
+            if done_motion is None:
+                return self._finish(report, sim)
+            self._evaluate(sim, src, tgt, plan, done_motion, report)
+            lap("checks")
             return self._finish(report, sim)
-        try:
-            done_motion = self._execute_plan(sim, rng, plan, done, cands, seen.table, report)
-        except VilError as e:
-            return self._fail(report, sim, "unreachable", e)
-        if done_motion is None:
-            return self._finish(report, sim)
-        lap("execution")
-        self._evaluate(sim, src, tgt, plan, done_motion, report)
-        lap("checks")
-        return self._finish(report, sim)
+        raise AssertionError("the last attempt returns")  # pragma: no cover
 
     def _fail(self, report: TrialReport, sim: Any, reason: str, error: Exception) -> TrialReport:
         report.reason = reason
@@ -595,10 +625,13 @@ class Executor:
         return GoalOptions(T_world_tgt, options, [raises.index(o[3]) for o in options])
 
     def _execute_plan(self, sim: Any, rng: np.random.Generator, plan: TrialPlan, done: Completed,
-                      cands: Candidates, table: TablePlane, report: TrialReport) -> Executed | None:
+                      cands: Candidates, seen: Seen, report: TrialReport,
+                      last_attempt: bool = True) -> Executed | Literal["missed"] | None:
         """Approach, close, lift (the grasp check: lifted and not slipping), transport with the
         held source located in the hand and the goal corrected, down to the goal. None (with
-        ``report.reason``) where the grasp failed; a VilError where the arm could not follow."""
+        ``report.reason``) where the grasp failed; ``"missed"`` where, before its last attempt,
+        the robot saw the source still standing where it was after the lift
+        (:meth:`_left_behind`); a VilError where the arm could not follow."""
         from vil_app.pipeline.grasp_planning import line_poses
 
         cfg, side = self.cfg, self.side
@@ -636,26 +669,69 @@ class Executor:
         drift = invert_T(T_rel0) @ invert_T(T_palm1) @ sim.object_pose("source")
         report.metrics["lift_m"] = float(lifted)
         report.metrics["grasp_drift_m"] = float(np.linalg.norm(drift[:3, 3]))
-        report.grasp_success = bool(lifted > cfg.lift_check_height and np.linalg.norm(drift[:3, 3]) < cfg.max_grasp_drift_m)
+        held = bool(lifted > cfg.lift_check_height and np.linalg.norm(drift[:3, 3]) < cfg.max_grasp_drift_m)
+        failure = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
+        if report.metrics["grasp_attempts"] == 1:
+            report.metrics["first_attempt_grasp_success"] = held
+        # the robot's own check (its camera), blind to the evaluation's verdict above
+        if not last_attempt and self._left_behind(sim, seen, done, report):
+            report.metrics[f"attempt_{report.metrics['grasp_attempts']}"] = "missed" + ("" if held else f" ({failure})")
+            return "missed"
+        report.grasp_success = held
         if not report.grasp_success:
-            report.reason = "grasp_failed" if lifted <= cfg.lift_check_height else "slipped_in_hand"
+            report.reason = failure
             return None
         T_goal = plan.T_goal
         axis = cands.T_world_canon[:3, 2] if cands.round_source else None
         T_held = T_grasp  # the grasp pose that says how the source sits in the hand
         if cfg.locate_in_hand and cfg.locate_after_lift and cands.round_source:
-            T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, table,
-                                                report, axis, key="in_hand_lifted")
+            T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points,
+                                                seen.table, report, axis, key="in_hand_lifted")
         T_from = sim.link_pose(f"{side}_palm")
         sim.track_arm(side, plan.q_transport, transport_durations(T_from, plan.transport, cfg))
         if cfg.locate_in_hand:
-            T_goal, _ = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, table, report,
-                                           axis)
+            T_goal, _ = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points, seen.table,
+                                           report, axis)
         # down from above the goal: a straight line, a waypoint every 2 cm at least
         T_palm = sim.link_pose(f"{side}_palm")
         n_down = max(n, int(np.ceil(np.linalg.norm(T_goal[:3, 3] - T_palm[:3, 3]) / 0.02)))
         sim.execute_hand_poses(side, line_poses(T_palm, T_goal, n_down), [cfg.final_seconds / n_down] * n_down)
         return Executed(T_goal, T_obj_start, T_rel0 @ drift)
+
+    def _left_behind(self, sim: Any, seen: Seen, done: Completed, report: TrialReport) -> bool:
+        """After the lift, one head-camera view as the head still looks (at the table, where it
+        saw the source): the source's foot still seen on the table (:func:`source_left_behind`)
+        means the grasp missed. The head is not turned and the simulation not stepped, and the
+        view has its own noise stream, so that a trial where nothing was missed runs on as it
+        would without the check. (Turning the head to the source's foot and waiting 0.4 s
+        changed two of 24 such trials' outcomes, both to failures.)"""
+        from vil_app.perception.single_view import source_left_behind
+
+        noise = np.random.default_rng([self.cfg.seed, report.index, report.metrics["grasp_attempts"], 17])
+        _, depth, K, T_wc, robot_meshes = self._head_view(sim, noise)
+        stayed, share = source_left_behind(depth, K, T_wc, seen.source, seen.table, robot_meshes,
+                                           np.vstack([seen.target, done.target.points]), self.cfg.left_behind)
+        report.metrics[f"left_behind_share_{report.metrics['grasp_attempts']}"] = share
+        return stayed
+
+    def _back_off(self, sim: Any, plan: TrialPlan, q_start: np.ndarray, report: TrialReport) -> None:
+        """After a missed grasp: open the hand, rise, go back along the approach's transit to
+        where the arm started, and look at the table again (as at the trial's start)."""
+        from vil_app.pipeline.grasp_planning import line_poses
+
+        cfg, side = self.cfg, self.side
+        sim.set_hand(side, 0.0, 0.35, cfg.place.release_seconds)
+        T_now = sim.link_pose(f"{side}_palm")
+        n = cfg.straight_line_steps
+        try:
+            sim.execute_hand_poses(side, line_poses(T_now, make_T(t=[0.0, 0.0, cfg.back_off_height]) @ T_now, n),
+                                   [cfg.lift_seconds / n] * n)
+        except VilError:
+            report.metrics["back_off"] = "rise_unreachable"
+        back = np.vstack([plan.q_approach[: len(plan.path.transit)][::-1], q_start[None]])
+        sim.track_arm(side, back, [cfg.approach_seconds / len(back)] * len(back))
+        sim.look_at(np.array([0.6, -0.08, sim.table_top]))
+        sim.settle(0.5)
 
     def _evaluate(self, sim: Any, src: Any, tgt: Any, plan: TrialPlan, moved: Executed, report: TrialReport) -> None:
         """Evaluation (the true objects): the source still held, then poured into or placed in

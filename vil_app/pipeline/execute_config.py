@@ -10,7 +10,7 @@ from vil_app.errors import VilError
 from vil_app.mimo.field import MiseConfig
 from vil_app.motion.approach import ApproachConfig
 from vil_app.motion.arm_collision import ArmCheckConfig
-from vil_app.perception.single_view import HeldObjectConfig
+from vil_app.perception.single_view import HeldObjectConfig, LeftBehindConfig
 from vil_app.pipeline.target_completion import TargetCompletionConfig
 from vil_app.sim.grasp_trial import GraspCheckConfig
 
@@ -127,6 +127,17 @@ class ExecuteConfig:
     cm; carried on, 4 of them were corrected above the goal and succeeded, one was dropped on
     the way and one set down on its side. Each trial's shift is ``grasp_drift_m`` in the report,
     so G under the 5 cm rule can be recomputed."""
+    grasp_attempts: int = 2
+    """Grasps tried per trial at most. After each lift but the last attempt's the robot looks
+    where the source stood (``left_behind``); seen still there, it opens the hand, backs off,
+    looks at the table again and plans anew, grasps near the missed one last. The report keeps
+    the first attempt's verdict (``first_attempt_grasp_success``, the paper's protocol: one
+    attempt); 1 = no second attempt."""
+    missed_grasp_distance: float = 0.03
+    """Candidates within this (m, source frame; approach within 30 deg) of a missed grasp are tried last."""
+    back_off_height: float = 0.08
+    """After a missed grasp the open hand rises this far (m) before the arm goes back."""
+    left_behind: LeftBehindConfig = field(default_factory=LeftBehindConfig)
     vmp_waypoints: int = 14
     check_height: float = 0.06
     """The transport ends at least this far (m) above the goal; from there a straight line to the goal."""
@@ -225,5 +236,6 @@ class ExecuteConfig:
 
     def __post_init__(self) -> None:
         require_positive(self, "trials")
+        require_positive(self, "grasp_attempts")
         if self.first_trial < 0:
             raise VilError(f"config ExecuteConfig.first_trial must be >= 0, got {self.first_trial!r}")

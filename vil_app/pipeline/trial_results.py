@@ -40,6 +40,12 @@ class ExecuteReport:
         return float(np.mean([t.grasp_success for t in self.trials])) if self.trials else 0.0
 
     @property
+    def first_attempt_grasp_rate(self) -> float:
+        """Grasp success of each trial's first attempt (the paper's protocol: one attempt)."""
+        return float(np.mean([t.metrics.get("first_attempt_grasp_success", t.grasp_success) for t in self.trials])
+                     ) if self.trials else 0.0
+
+    @property
     def rearrange_rate(self) -> float:
         return float(np.mean([t.rearrange_success for t in self.trials])) if self.trials else 0.0
 
@@ -49,7 +55,8 @@ class ExecuteReport:
     def to_json(self) -> dict[str, Any]:
         return {
             "skill": self.skill, "task": self.task, "config": self.config,
-            "grasp_success": self.grasp_rate, "rearrange_success": self.rearrange_rate,
+            "grasp_success": self.grasp_rate, "first_attempt_grasp_success": self.first_attempt_grasp_rate,
+            "rearrange_success": self.rearrange_rate,
             "failure_reasons": self.failure_reasons(), "trials": [asdict(t) for t in self.trials],
         }
 
