@@ -105,7 +105,7 @@ def test_a_correct_prediction_is_kept() -> None:
 
 def test_a_source_still_standing_is_told_from_a_lifted_one() -> None:
     from vil_app.perception.scene import TableConfig, TablePlane, pointmap_world
-    from vil_app.perception.single_view import source_left_behind
+    from vil_app.perception.single_view import foot_in_view, source_left_behind
 
     cup = _cup()  # its foot at z = -0.05 in its frame
     K = Intrinsics.azure_kinect_nfov()
@@ -134,3 +134,11 @@ def test_a_source_still_standing_is_told_from_a_lifted_one() -> None:
     lifted = render_rgbd([*scene, *robot, SceneObject("cup", cup, make_T(t=[0.6, -0.1, 0.88]), instance_id=2)], K, T_wc)
     stayed, share = source_left_behind(lifted.depth, K, T_wc, source, plane, robot_meshes, target)
     assert not stayed and share < 0.1
+    # the view says so only where it sees the foot's place: a hand in front of it leaves it blind
+    foot = source[plane.height(source) < 0.04]
+    assert foot_in_view(render_rgbd(scene, K, T_wc).depth, K, T_wc, foot) > 0.9  # the place empty
+    assert foot_in_view(lifted.depth, K, T_wc, foot) > 0.5  # the lifted cup and the palm hide some of it
+    wall = trimesh.creation.box([0.02, 0.30, 0.40])
+    T_wall = make_T(t=[0.45, -0.1, 0.95])  # between the camera and the cup's place
+    hidden = render_rgbd([*scene, SceneObject("robot/wall", wall, T_wall, instance_id=5)], K, T_wc)
+    assert foot_in_view(hidden.depth, K, T_wc, foot) < 0.1

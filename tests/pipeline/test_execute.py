@@ -64,6 +64,8 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
         assert data["first_attempt_grasp_success"] == float(t.metrics["first_attempt_grasp_success"])
         if t.metrics["grasp_attempts"] > 1:
             assert t.metrics["attempt_1"].startswith("missed")
+            if not t.grasp_success and "first_failure" in t.metrics:  # the trial fails as its first grasp did
+                assert t.reason == t.metrics["first_failure"] and "retry_reason" in t.metrics
     ents = read_entity_paths(tmp_path / "run" / "execute.rrd")
     if t.metrics.get("grasp_checks", 0) > 0:  # the grasps tried on the reconstruction, coloured by outcome
         # one row per grasp attempt that checked grasps; the metrics are the last attempt's
@@ -193,3 +195,30 @@ def test_unknown_start_pose_is_refused_before_anything_is_written(tmp_path: Path
         run_execute(tmp_path / "no_skill", ExecuteConfig(grasp_samples=0, skill_grasps=0), tmp_path / "run",
                     progress=False)
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.slow
+def test_a_missed_grasp_is_seen_and_tried_again(skill_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from vil_app.sim.robot_sim import RobotSim
+
+    closings = {"n": 0}
+    set_hand = RobotSim.set_hand
+
+    def first_closing_fails(self: RobotSim, side: str, fingers: float, thumb: float | None = None,
+                            seconds: float = 0.5) -> None:
+        # fault injection: the robot's first command to close the hand is lost (the hand stays open)
+        if fingers >= 1.0 and closings["n"] == 0:
+            closings["n"] += 1
+            return set_hand(self, side, 0.0, 0.35, seconds)
+        return set_hand(self, side, fingers, thumb, seconds)
+
+    monkeypatch.setattr(RobotSim, "set_hand", first_closing_fails)
+    cfg = load_config(ExecuteConfig, None, [*TINY_EXECUTE, "first_trial=2"])  # (trial 0 finds no plan; 2 lifts with its foot in view)
+    t = run_execute(skill_dir, cfg, tmp_path / "run", progress=False).trials[0]
+    assert closings["n"] == 1 and "lift_m" in t.metrics  # the tiny trial reaches its first lift
+    assert t.metrics["first_attempt_grasp_success"] is False
+    # the robot saw the source still there (rising first where its open hand hid the source's foot)
+    assert t.metrics["left_behind_share_1"] >= cfg.left_behind.min_share
+    assert t.metrics["grasp_attempts"] == 2 and t.metrics["attempt_1"].startswith("missed")
+    assert "back_off" in t.timings
+    assert t.reason  # the second attempt ran to an outcome of its own

@@ -354,6 +354,22 @@ class LeftBehindConfig:
     exclude_margin_m: float = 0.015
 
 
+def foot_in_view(depth_m: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray, foot: np.ndarray,
+                 tol: float = 0.02) -> float:
+    """Share of ``foot`` points (world) the view is informative about: seen where they are, or
+    seen through (the place is empty), as opposed to hidden behind something nearer (the hand)
+    or out of the image."""
+    h, w = depth_m.shape
+    uv, z = project(np.asarray(foot, dtype=np.float64), K, T_world_cam)
+    u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    inside = (z > 0) & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+    if not np.any(inside):
+        return 0.0
+    d = depth_m[v[inside], u[inside]]
+    informative = np.isfinite(d) & (d > 0) & (d > z[inside] - tol)
+    return float(np.count_nonzero(informative)) / len(foot)
+
+
 def source_left_behind(depth_m: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray, source_before: np.ndarray,
                        table: TablePlane, robot_meshes: list[trimesh.Trimesh], exclude_points: np.ndarray,
                        cfg: LeftBehindConfig = LeftBehindConfig()) -> tuple[bool, float]:

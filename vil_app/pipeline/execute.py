@@ -676,6 +676,8 @@ class Executor:
         # the robot's own check (its camera), blind to the evaluation's verdict above
         if not last_attempt and self._left_behind(sim, seen, done, report):
             report.metrics[f"attempt_{report.metrics['grasp_attempts']}"] = "missed" + ("" if held else f" ({failure})")
+            if not held:
+                report.metrics.setdefault("first_failure", failure)
             return "missed"
         report.grasp_success = held
         if not report.grasp_success:
@@ -704,14 +706,22 @@ class Executor:
         means the grasp missed. The head is not turned and the simulation not stepped, and the
         view has its own noise stream, so that a trial where nothing was missed runs on as it
         would without the check. (Turning the head to the source's foot and waiting 0.4 s
-        changed two of 24 such trials' outcomes, both to failures.)"""
-        from vil_app.perception.single_view import source_left_behind
+        changed two of 24 such trials' outcomes, both to failures.) Where the hand hides the
+        foot the check is blind: ``left_behind_in_view`` says how much of it was in view.
+        (Rising 12 cm to look again there shook two handle-held mugs loose of 24 trials.)"""
+        from vil_app.perception.single_view import foot_in_view, source_left_behind
 
-        noise = np.random.default_rng([self.cfg.seed, report.index, report.metrics["grasp_attempts"], 17])
+        lb, k = self.cfg.left_behind, report.metrics["grasp_attempts"]
+        h = seen.table.height(seen.source)
+        foot = seen.source[(h > lb.band_m[0]) & (h < lb.band_m[1])]
+        noise = np.random.default_rng([self.cfg.seed, report.index, k, 17])
+        exclude = np.vstack([seen.target, done.target.points])
+
         _, depth, K, T_wc, robot_meshes = self._head_view(sim, noise)
-        stayed, share = source_left_behind(depth, K, T_wc, seen.source, seen.table, robot_meshes,
-                                           np.vstack([seen.target, done.target.points]), self.cfg.left_behind)
-        report.metrics[f"left_behind_share_{report.metrics['grasp_attempts']}"] = share
+        stayed, share = source_left_behind(depth, K, T_wc, seen.source, seen.table, robot_meshes, exclude, lb)
+        in_view = foot_in_view(depth, K, T_wc, foot) if len(foot) else 0.0
+        report.metrics[f"left_behind_share_{k}"] = share
+        report.metrics[f"left_behind_in_view_{k}"] = in_view
         return stayed
 
     def _back_off(self, sim: Any, plan: TrialPlan, q_start: np.ndarray, report: TrialReport) -> None:
@@ -796,6 +806,11 @@ class Executor:
         return traj
 
     def _finish(self, report: TrialReport, sim: Any) -> TrialReport:
+        if not report.grasp_success and "first_failure" in report.metrics:
+            # a second attempt that got no grasp either (no plan, a push): the trial failed as its
+            # first grasp did; what stopped the second is kept beside
+            report.metrics["retry_reason"] = report.reason
+            report.reason = report.metrics["first_failure"]
         self.t_offset += sim.time + 1.0
         if self.rec is not None:
             from vil_app.viz.core import log_scalar
