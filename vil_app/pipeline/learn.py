@@ -504,8 +504,8 @@ def _learn(demo_dirs: Sequence[str | Path], cfg: LearnConfig, out_dir: str | Pat
                             trial_cfg, seed, idx.tolist())
         rob = run_stage(Stage("robust_trials", lambda: _robust_trials(canon_src, fus.poses[idx], trial_cfg, cfg, seed),
                               lambda x, d: x.save(d), RobustGrasps.load,
-                              lambda x: {"task-relevant": int(len(rel_idx)), "demo-like": int(len(idx)),
-                                         "tried": int(len(x.success)), "held": int(x.success.sum())}),
+                              lambda x: {"task-relevant": len(rel_idx), "demo-like": len(idx),
+                                         "tried": len(x.success), "held": int(x.success.sum())}),
                         stages_dir, k_rob, force, records)
         data = np.concatenate([fus.poses[idx], rob.poses[rob.success]])
         src_idx = np.concatenate([idx, idx[rob.parent[rob.success]]])
@@ -682,7 +682,7 @@ class RobustGrasps:
         atomic_save_npz(d / "robust.npz", poses=self.poses, parent=self.parent, success=self.success)
 
     @classmethod
-    def load(cls, d: Path) -> "RobustGrasps":
+    def load(cls, d: Path) -> RobustGrasps:
         with np.load(d / "robust.npz") as z:
             return cls(np.array(z["poses"]), np.array(z["parent"]), np.array(z["success"]))
 
