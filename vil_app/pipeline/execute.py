@@ -137,6 +137,12 @@ def _after_missed(cands: Candidates, missed: list[np.ndarray], distance: float) 
     return dataclasses.replace(cands, order=order)
 
 
+def _look_at_table(sim: Any) -> None:
+    """Turn the head to the table in front of the robot, where the objects are seen."""
+    sim.look_at(np.array([0.6, -0.08, sim.table_top]))
+    sim.settle(0.5)
+
+
 def _rr() -> Any:
     import rerun as rr
 
@@ -494,8 +500,7 @@ class Executor:
             return sim
         if self.rec is not None:
             sim.step_callbacks.append(_EpisodeLogger(self.rec, sim, cfg.record_every_steps, self.t_offset, self.side))
-        sim.look_at(np.array([0.6, -0.08, sim.table_top]))
-        sim.settle(0.5)
+        _look_at_table(sim)
         return sim
 
     def _perceive(self, sim: Any, rng: np.random.Generator) -> Seen:
@@ -740,8 +745,7 @@ class Executor:
             report.metrics["back_off"] = "rise_unreachable"
         back = np.vstack([plan.q_approach[: len(plan.path.transit)][::-1], q_start[None]])
         sim.track_arm(side, back, [cfg.approach_seconds / len(back)] * len(back))
-        sim.look_at(np.array([0.6, -0.08, sim.table_top]))
-        sim.settle(0.5)
+        _look_at_table(sim)
 
     def _evaluate(self, sim: Any, src: Any, tgt: Any, plan: TrialPlan, moved: Executed, report: TrialReport) -> None:
         """Evaluation (the true objects): the source still held, then poured into or placed in
