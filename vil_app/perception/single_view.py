@@ -69,6 +69,30 @@ def _self_filter(points: np.ndarray, robot_meshes: list[trimesh.Trimesh], margin
     return d < margin
 
 
+def _off_known(points: np.ndarray, robot_meshes: list[trimesh.Trimesh], robot_margin: float,
+               exclude_points: np.ndarray | None, exclude_margin: float, table: TablePlane | None = None,
+               table_margin: float = 0.0) -> np.ndarray:
+    """Mask of the points that are none of what the robot already knows: farther than
+    ``exclude_margin`` from ``exclude_points`` (another object), more than ``table_margin`` above
+    ``table`` (where given), and off its own body (``_self_filter``, run last on what is left:
+    it is the costly test)."""
+    from scipy.spatial import cKDTree
+
+    keep = np.ones(len(points), dtype=bool)
+    if exclude_points is not None and len(exclude_points) and len(points):
+        keep &= cKDTree(exclude_points).query(points)[0] > exclude_margin
+    if table is not None and len(points):
+        keep &= table.height(points) > table_margin
+    if np.any(keep):
+        keep[keep] = ~_self_filter(points[keep], robot_meshes, robot_margin)
+    return keep
+
+
+def in_height_band(points: np.ndarray, table: TablePlane, band: tuple[float, float]) -> np.ndarray:
+    """Mask of the points whose height above the table lies strictly inside ``band`` (m)."""
+    h = table.height(np.asarray(points, dtype=np.float64))
+    return (h > band[0]) & (h < band[1])
+
 def merge_image_connected(labels: np.ndarray, pixel_index: np.ndarray, depth_m: np.ndarray,
                           depth_step_m: float, radius_px: int = 3) -> np.ndarray:
     """Merge point clusters that are one surface in the image: linked through object pixels at
@@ -269,18 +293,13 @@ def locate_held_object(
     flat = pointmap_world(depth_m, K, T_world_cam).reshape(-1, 3)
     pts = flat[np.isfinite(flat).all(axis=1)]
     model = np.asarray(model_points, dtype=np.float64)
-    dist = cKDTree(model).query(pts, distance_upper_bound=cfg.wide_search_m)[0]
+    model_tree = cKDTree(model)
+    dist = model_tree.query(pts, distance_upper_bound=cfg.wide_search_m)[0]
     keep = dist < cfg.wide_search_m
     pts, dist = pts[keep], dist[keep]
-    off = np.ones(len(pts), dtype=bool)
-    if exclude_points is not None and len(exclude_points) and len(pts):
-        off &= cKDTree(exclude_points).query(pts)[0] > cfg.exclude_margin_m
-    if table is not None and len(pts):
-        off &= table.height(pts) > cfg.table_margin_m
+    off = _off_known(pts, robot_meshes, cfg.self_filter_margin_m, exclude_points, cfg.exclude_margin_m, table,
+                     cfg.table_margin_m)
     pts, dist = pts[off], dist[off]
-    if len(pts):
-        robot = _self_filter(pts, robot_meshes, cfg.self_filter_margin_m)
-        pts, dist = pts[~robot], dist[~robot]
     if len(pts) < cfg.min_points:
         return None
     near = pts[dist < cfg.search_radius_m]
@@ -301,8 +320,9 @@ def locate_held_object(
     from scipy.spatial.transform import Rotation
 
     found: list[tuple[float, HeldObjectEstimate]] = []
-    if len(near) >= cfg.min_points:
-        fit = float(np.mean(cKDTree(model).query(near)[0] < cfg.icp_fine_dist_m))
+    local = len(near) >= cfg.min_points
+    if local:
+        fit = float(np.mean(model_tree.query(near)[0] < cfg.icp_fine_dist_m))
         found.append((score(np.eye(4)), HeldObjectEstimate(np.eye(4), len(near), fit, float("nan"), hypothesis="predicted")))
         T, fit, rmse = register(near, np.eye(4), cfg.icp_max_dist_m)
         found.append((score(T), HeldObjectEstimate(T, len(near), fit, rmse, hypothesis="local")))
@@ -318,8 +338,8 @@ def locate_held_object(
         T0[:3, 3] += pts.mean(axis=0) - moved[vis].mean(axis=0)
         T, fit, rmse = register(pts, T0, 2.0 * cfg.icp_max_dist_m)
         found.append((score(T), HeldObjectEstimate(T, len(pts), fit, rmse, hypothesis="wide")))
-    ranked = [(sc - (cfg.wide_margin if e.hypothesis == "wide" and len(found) > len(turns) else 0.0), sc, e)
-              for sc, e in found]
+    # a wide-search pose has to beat the prediction and ICP near it (where there are such) by the margin
+    ranked = [(sc - (cfg.wide_margin if local and e.hypothesis == "wide" else 0.0), sc, e) for sc, e in found]
     _, best_score, best = max(ranked, key=lambda f: f[0])
     return HeldObjectEstimate(best.T_correction, best.n_points, best.fitness, best.rmse, best_score, best.hypothesis)
 
@@ -379,22 +399,14 @@ def source_left_behind(depth_m: np.ndarray, K: Intrinsics, T_world_cam: np.ndarr
     (its camera, its joints), for deciding to grasp again; returns (stayed, share). (A thumb
     that met a mug's side pushed it 20 cm across the table as the hand closed.)"""
     import open3d as o3d
-    from scipy.spatial import cKDTree
 
-    lo, hi = cfg.band_m
-    before = np.asarray(source_before, dtype=np.float64)
-    h_before = table.height(before)
-    n_before = int(np.count_nonzero((h_before > lo) & (h_before < hi)))
+    n_before = int(np.count_nonzero(in_height_band(source_before, table, cfg.band_m)))
     if n_before == 0:
         return False, 0.0
     flat = pointmap_world(depth_m, K, T_world_cam).reshape(-1, 3)
     pts = flat[np.isfinite(flat).all(axis=1)]
-    h = table.height(pts)
-    pts = pts[(h > lo) & (h < hi)]
-    if len(pts) and len(exclude_points):
-        pts = pts[cKDTree(exclude_points).query(pts)[0] > cfg.exclude_margin_m]
-    if len(pts):
-        pts = pts[~_self_filter(pts, robot_meshes, cfg.self_filter_margin_m)]
+    pts = pts[in_height_band(pts, table, cfg.band_m)]
+    pts = pts[_off_known(pts, robot_meshes, cfg.self_filter_margin_m, exclude_points, cfg.exclude_margin_m)]
     if len(pts) == 0:
         return False, 0.0
     labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).cluster_dbscan(cfg.cluster_eps_m, 5))

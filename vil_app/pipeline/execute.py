@@ -714,11 +714,10 @@ class Executor:
         changed two of 24 such trials' outcomes, both to failures.) Where the hand hides the
         foot the check is blind: ``left_behind_in_view`` says how much of it was in view.
         (Rising 12 cm to look again there shook two handle-held mugs loose of 24 trials.)"""
-        from vil_app.perception.single_view import foot_in_view, source_left_behind
+        from vil_app.perception.single_view import foot_in_view, in_height_band, source_left_behind
 
         lb, k = self.cfg.left_behind, report.metrics["grasp_attempts"]
-        h = seen.table.height(seen.source)
-        foot = seen.source[(h > lb.band_m[0]) & (h < lb.band_m[1])]
+        foot = seen.source[in_height_band(seen.source, seen.table, lb.band_m)]
         noise = np.random.default_rng([self.cfg.seed, report.index, k, 17])
         exclude = np.vstack([seen.target, done.target.points])
 
