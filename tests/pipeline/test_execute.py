@@ -24,7 +24,7 @@ from vil_app.pipeline.execute import ExecuteConfig, run_execute
 from vil_app.pipeline.grasp_planning import CHECK_COLOURS
 from vil_app.pipeline.learn import LearnConfig, learn
 from vil_app.pipeline.skill import Skill
-from vil_app.viz.core import read_entity_paths, read_points
+from vil_app.viz.core import read_entity_paths, read_points, read_texts
 
 TINY_LEARN = list(QUICK_LEARN)  # the bench's --quick learns the same skill, so it reuses this one
 TINY_EXECUTE = list(QUICK_EXECUTE)
@@ -62,6 +62,8 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
         assert 1 <= t.metrics["grasp_attempts"] <= cfg.grasp_attempts
         assert isinstance(t.metrics["first_attempt_grasp_success"], bool)
         assert data["first_attempt_grasp_success"] == float(t.metrics["first_attempt_grasp_success"])
+        # the robot's look for a source left behind, as the recording shows it
+        assert read_texts(tmp_path / "run" / "execute.rrd", "/execute/left_behind")[0].startswith("attempt 1")
         if t.metrics["grasp_attempts"] > 1:
             assert t.metrics["attempt_1"].startswith("missed")
             if not t.grasp_success and "first_failure" in t.metrics:  # the trial fails as its first grasp did
@@ -89,6 +91,8 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
         assert "/execute/world/planned" in ents
     if t.metrics.get("in_hand", "not_visible") != "not_visible":  # the held source was located
         assert {"/execute/world/held/predicted", "/execute/world/held/located"} <= set(ents)
+        said = read_texts(tmp_path / "run" / "execute.rrd", "/execute/held")
+        assert f"in_hand: {t.metrics['in_hand']}: the {t.metrics['in_hand_hypothesis']} pose" in said[-1]
 
 
 @pytest.mark.slow
@@ -182,6 +186,10 @@ def test_trial_range_is_checked_before_anything_runs() -> None:
         load_config(ExecuteConfig, None, ["first_trial=-1"])
     with pytest.raises(VilError, match="trials must be > 0"):
         load_config(ExecuteConfig, None, ["trials=0"])
+    with pytest.raises(VilError, match="grasp_attempts must be > 0"):
+        load_config(ExecuteConfig, None, ["grasp_attempts=0"])
+    with pytest.raises(VilError, match="band_m"):
+        load_config(ExecuteConfig, None, ["left_behind.band_m=[0.04, 0.01]"])
 
 
 def test_unknown_start_pose_is_refused_before_anything_is_written(tmp_path: Path) -> None:
@@ -222,3 +230,5 @@ def test_a_missed_grasp_is_seen_and_tried_again(skill_dir: Path, tmp_path: Path,
     assert t.metrics["grasp_attempts"] == 2 and t.metrics["attempt_1"].startswith("missed")
     assert "back_off" in t.timings
     assert t.reason  # the second attempt ran to an outcome of its own
+    said = read_texts(tmp_path / "run" / "execute.rrd", "/execute/left_behind")
+    assert said[0].endswith("still on the table: missed") and "backed off" in said[1]

@@ -373,6 +373,15 @@ class LeftBehindConfig:
     self_filter_margin_m: float = 0.015
     exclude_margin_m: float = 0.015
 
+    def __post_init__(self) -> None:
+        lo, hi = self.band_m
+        if not 0.0 <= lo < hi:
+            raise VilError(f"config LeftBehindConfig.band_m must be (low, high) heights with 0 <= low < high, "
+                           f"got {self.band_m!r}")
+        if not (self.min_share > 0 and self.cluster_eps_m > 0):
+            raise VilError(f"config LeftBehindConfig.min_share and cluster_eps_m must be > 0, got "
+                           f"{self.min_share!r} and {self.cluster_eps_m!r}")
+
 
 def foot_in_view(depth_m: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray, foot: np.ndarray,
                  tol: float = 0.02) -> float:

@@ -212,6 +212,19 @@ class Executor:
     def _correct_goal(self, sim: Any, rng: np.random.Generator, T_goal: np.ndarray, T_grasp: np.ndarray,
                       src_cloud: np.ndarray, tgt_cloud: np.ndarray, table: TablePlane, report: TrialReport,
                       symmetry_axis: np.ndarray | None = None, key: str = "in_hand") -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_located_goal`, and what the look decided as a line of ``execute/held``."""
+        out = self._located_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, table, report, symmetry_axis, key)
+        if self.rec is not None:
+            m = report.metrics
+            detail = "" if f"{key}_hypothesis" not in m else (
+                f": the {m[f'{key}_hypothesis']} pose, view consistency {m[f'{key}_consistency']:.2f}, "
+                f"shift {m[f'{key}_shift_m'] * 100:.1f} cm, turn {m[f'{key}_turn_deg']:.0f} deg")
+            self.rec.log("execute/held", _rr().TextLog(f"{key}: {m[key]}{detail}"))
+        return out
+
+    def _located_goal(self, sim: Any, rng: np.random.Generator, T_goal: np.ndarray, T_grasp: np.ndarray,
+                      src_cloud: np.ndarray, tgt_cloud: np.ndarray, table: TablePlane, report: TrialReport,
+                      symmetry_axis: np.ndarray | None, key: str) -> tuple[np.ndarray, np.ndarray]:
         """Look at the held source, locate it (the grasp may have shifted it in the hand) and
         return the hand goal that brings it, as it is held now, to its planned goal.
         ``symmetry_axis``: the source's axis (world, at the grasp) when it is symmetric about it;
@@ -726,6 +739,11 @@ class Executor:
         in_view = foot_in_view(depth, K, T_wc, foot) if len(foot) else 0.0
         report.metrics[f"left_behind_share_{k}"] = share
         report.metrics[f"left_behind_in_view_{k}"] = in_view
+        if self.rec is not None:
+            verdict = "still on the table: missed" if stayed else "not seen on the table"
+            self.rec.log("execute/left_behind", _rr().TextLog(
+                f"attempt {k}, after the lift: {share:.2f} of the source's foot seen on the table "
+                f"({in_view:.2f} of it in view): {verdict}"))
         return stayed
 
     def _back_off(self, sim: Any, plan: TrialPlan, q_start: np.ndarray, report: TrialReport) -> None:
@@ -745,6 +763,9 @@ class Executor:
         back = np.vstack([plan.q_approach[: len(plan.path.transit)][::-1], q_start[None]])
         sim.track_arm(side, back, [cfg.approach_seconds / len(back)] * len(back))
         _look_at_table(sim)
+        if self.rec is not None:
+            self.rec.log("execute/left_behind", _rr().TextLog(
+                f"attempt {report.metrics['grasp_attempts']} missed: backed off, looking and planning again"))
 
     def _evaluate(self, sim: Any, src: Any, tgt: Any, plan: TrialPlan, moved: Executed, report: TrialReport) -> None:
         """Evaluation (the true objects): the source still held, then poured into or placed in

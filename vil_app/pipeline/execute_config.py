@@ -236,6 +236,6 @@ class ExecuteConfig:
 
     def __post_init__(self) -> None:
         require_positive(self, "trials")
-        require_positive(self, "grasp_attempts")
+        require_positive(self, "grasp_attempts", "missed_grasp_distance", "back_off_height")
         if self.first_trial < 0:
             raise VilError(f"config ExecuteConfig.first_trial must be >= 0, got {self.first_trial!r}")

@@ -102,6 +102,20 @@ def read_points(path: str | Path, entity: str) -> list[tuple[np.ndarray, np.ndar
     return rows
 
 
+def read_texts(path: str | Path, entity: str) -> list[str]:
+    """Each ``TextLog`` text logged at ``entity`` in an ``.rrd`` file, in file order (for tests)."""
+    import rerun.chunk as rc
+
+    texts: list[str] = []
+    for c in rc.RrdReader(str(path)).stream():
+        if str(c.entity_path) != entity:
+            continue
+        batch = c.to_record_batch()
+        if "TextLog:text" in batch.schema.names:
+            texts += [str(t[0]) if isinstance(t, list) else str(t) for t in batch.column("TextLog:text").to_pylist()]
+    return texts
+
+
 def set_frame(rec: rr.RecordingStream, index: int) -> None:
     """Set the ``frame`` timeline (demo frame index) for what is logged next."""
     rec.set_time(TIMELINE_FRAME, sequence=int(index))
