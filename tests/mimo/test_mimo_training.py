@@ -62,13 +62,15 @@ def test_tiny_training_loss_decreases_and_resumes(cache: Path, tmp_path: Path) -
 @pytest.mark.slow
 def test_ddp_two_processes_agree(cache: Path, tmp_path: Path) -> None:
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+    # --standalone: a free local port for the rendezvous, not a fixed one another job may hold
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "vil_app.mimo.train", "--category", "mug", "--variant", "ndf", "--out", str(out), "--no-progress"]
     for s in TINY + ["optim.steps=6", "optim.val_every=6", "optim.ckpt_every=6"]:
         cmd += ["--set", s]
     env = dict(os.environ, XDG_CACHE_HOME=str(cache), OMP_NUM_THREADS="1")
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, check=False)
+    # the ranks' own tracebacks come first, torchrun's summary last: show both
+    assert r.returncode == 0, r.stderr[:4000] + "\n[...]\n" + r.stderr[-2000:]
     rep = json.loads((out / "ddp_replicas.json").read_text())
     assert rep["world_size"] == 2
     assert rep["max_abs_diff"] == 0.0

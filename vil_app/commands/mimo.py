@@ -23,26 +23,29 @@ def register(app: typer.Typer) -> None:
         set_: list[str] = typer.Option([], "--set", help="Config override key.sub=value (repeatable)."),
     ) -> None:
         """Train a MIMO model (builds its dataset first). Under ``torchrun`` it runs DDP."""
-        from vil_app.mimo.train import _dist_info, default_run_dir, export_weights, resolve_config, train
+        from vil_app.mimo.train import (
+            _dist_info,
+            default_run_dir,
+            export_weights,
+            resolve_config,
+            torn_down_process_group,
+            train,
+        )
 
         cfg = resolve_config(category, variant, config, tuple(set_))
         run_dir = out or default_run_dir(category, variant)
-        metrics = train(cfg, run_dir, resume=resume, device=device)
-        rank, _, distributed = _dist_info()
-        if rank == 0:
-            typer.echo(" ".join(f"{k}={v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
-            if ship:
-                cmd = (f"vil-app train-mimo --category {category} --variant {variant}"
-                       + (f" --config {config}" if config else "") + " --ship")
-                shipped = export_weights(run_dir, command=cmd)
-                from vil_app.mimo.calibrate import calibrate_weights
+        with torn_down_process_group():
+            metrics = train(cfg, run_dir, resume=resume, device=device)
+            if _dist_info()[0] == 0:
+                typer.echo(" ".join(f"{k}={v:.4g}" for k, v in metrics.items() if isinstance(v, float)))
+                if ship:
+                    cmd = (f"vil-app train-mimo --category {category} --variant {variant}"
+                           + (f" --config {config}" if config else "") + " --ship")
+                    shipped = export_weights(run_dir, command=cmd)
+                    from vil_app.mimo.calibrate import calibrate_weights
 
-                cal = calibrate_weights(shipped, write=True)
-                typer.echo(f"shipped {shipped} (occupancy threshold {cal.threshold:.2f})")
-        if distributed:
-            import torch.distributed as dist
-
-            dist.destroy_process_group()
+                    cal = calibrate_weights(shipped, write=True)
+                    typer.echo(f"shipped {shipped} (occupancy threshold {cal.threshold:.2f})")
 
     @mimo_app.command("calibrate")
     def calibrate(

@@ -13,17 +13,26 @@ import json
 import math
 import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn as nn
+from torch import nn
 
 from vil_app.config import load_config, save_config, to_dict
 from vil_app.errors import VilError
 from vil_app.io import atomic_path, atomic_write_text
-from vil_app.mimo.dataset import DataConfig, MimoData, build_dataset, dataset_dir, load_dataset, sample_batch
+from vil_app.mimo.dataset import (
+    DataConfig,
+    MimoData,
+    build_dataset,
+    dataset_dir,
+    load_dataset,
+    sample_batch,
+)
 from vil_app.mimo.labels import power_spectrum
 from vil_app.mimo.model import MimoNet, ModelConfig
 from vil_app.paths import WEIGHTS_DIR, cache_dir
@@ -184,7 +193,7 @@ def train(cfg: TrainConfig, out_dir: Path, resume: bool = False, progress: bool 
         if not dist.is_initialized():
             dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
         if device.startswith("cuda"):
-            device = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
+            device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
     out_dir = Path(out_dir)
     ckpt_path = out_dir / "ckpt.pt"
     if rank == 0:
@@ -327,6 +336,21 @@ def export_weights(run_dir: Path, dest_dir: Path = WEIGHTS_DIR / "mimo", command
     return path
 
 
+@contextmanager
+def torn_down_process_group() -> Iterator[None]:
+    """Destroy the process group ``train`` opened under torchrun, on every path out. A rank that
+    leaves with gloo's threads still alive aborts at interpreter exit ("terminate called without an
+    active exception") and hides the Python traceback that says why it stopped."""
+    try:
+        yield
+    finally:
+        if _dist_info()[2]:
+            import torch.distributed as dist
+
+            if dist.is_initialized():
+                dist.destroy_process_group()
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry for ``python -m vil_app.mimo.train`` / ``torchrun ... -m vil_app.mimo.train``."""
     p = argparse.ArgumentParser(description="Train a MIMO model (DDP-aware).")
@@ -342,15 +366,10 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     cfg = resolve_config(a.category, a.variant, a.config, tuple(a.set))
     out = a.out or default_run_dir(a.category, a.variant)
-    train(cfg, out, resume=a.resume, progress=not a.no_progress, device=a.device)
-    rank, _, distributed = _dist_info()
-    if a.ship and rank == 0:
-        print(f"shipped {export_weights(out)}")
-    if distributed:
-        import torch.distributed as dist
-
-        dist.destroy_process_group()
-
+    with torn_down_process_group():
+        train(cfg, out, resume=a.resume, progress=not a.no_progress, device=a.device)
+        if a.ship and _dist_info()[0] == 0:
+            print(f"shipped {export_weights(out)}")
 
 if __name__ == "__main__":
     main()
