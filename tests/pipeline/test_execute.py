@@ -15,6 +15,7 @@ import pytest
 import torch
 import yaml
 
+from vil_app.bench import get_suite, run_suite
 from vil_app.bench.grasp_framework import QUICK_EXECUTE, QUICK_LEARN, QUICK_TASK, _result_key
 from vil_app.bench.grasp_framework import run as bench_grasp_framework
 from vil_app.config import load_config, to_dict
@@ -130,11 +131,17 @@ def test_bench_grasp_framework_quick_resumes(skill_dir: Path, tmp_path: Path) ->
     assert stats and all(v["cached"] for v in stats.values())
     assert (out / "runs" / f"{QUICK_TASK}_mimo4_upright" / "report.json").is_file()
     # a second run in the same directory reuses the result whose key still matches
-    again = bench_grasp_framework(out, quick=True, seed=0)["settings"]["mimo4 upright"][QUICK_TASK]
+    # (a setting run alone, as the bench's --setting does, keys its result the same way)
+    again = bench_grasp_framework(out, quick=True, seed=0, settings=("mimo4 upright",))
+    again = again["settings"]["mimo4 upright"][QUICK_TASK]
     assert again["reused"] and (again["G"], again["R"]) == (res["G"], res["R"])
     kept = json.loads((out / "results" / f"{QUICK_TASK}_mimo4_upright.json").read_text())
     other = load_config(ExecuteConfig, None, [*TINY_EXECUTE, "seed=1"])
     assert _result_key(to_dict(other), out / "skills" / f"{QUICK_TASK}_mimo4", "src") != kept["key"]
+    with pytest.raises(VilError, match="unknown grasp-framework setting.*known: 'mimo4 upright'"):
+        bench_grasp_framework(out, quick=True, seed=0, settings=("mimo5 upright",))
+    with pytest.raises(VilError, match="takes no option settings"):
+        run_suite(get_suite("sim"), out, True, 0, settings=("mimo4 upright",))
 
 
 # what check_place can say of a source carried to the goal and set down

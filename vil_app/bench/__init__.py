@@ -46,6 +46,17 @@ def get_suite(name: str) -> BenchSuite:
     return all_suites[name]
 
 
+def run_suite(suite: BenchSuite, out_dir: Path, quick: bool, seed: int, **options: Any) -> dict[str, Any]:
+    """Run ``suite``, refusing options it does not take (a typo must not run the whole default)."""
+    import inspect
+
+    params = inspect.signature(suite.run).parameters
+    unknown = sorted(k for k in options if k not in params)
+    if unknown:
+        raise VilError(f"benchmark {suite.name!r} takes no option {', '.join(unknown)}")
+    return suite.run(out_dir=out_dir, quick=quick, seed=seed, **options)
+
+
 def write_results(out_dir: Path, name: str, results: dict[str, Any]) -> Path:
     path = Path(out_dir) / f"{name}.json"
     atomic_write_text(path, json.dumps(results, indent=2, default=float))

@@ -83,7 +83,23 @@ def _result_key(cfg_dict: dict[str, Any], skill_dir: Path, source: str) -> str:
     return h.hexdigest()
 
 
-def run(out_dir: Path, quick: bool, seed: int, trials: int = 50) -> dict[str, Any]:
+def _chosen(names: tuple[str, ...] | None, quick: bool) -> tuple[tuple[str, str, str, bool], ...]:
+    """The settings to run: all of them, the first under ``quick``, or those named."""
+    if names is None:
+        return SETTINGS[:1] if quick else SETTINGS
+    known = {s[0]: s for s in SETTINGS}
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise VilError(f"unknown grasp-framework setting(s) {', '.join(map(repr, bad))}; known: "
+                       + ", ".join(repr(k) for k in known))
+    return tuple(known[n] for n in names)
+
+
+def run(out_dir: Path, quick: bool, seed: int, trials: int = 50,
+        settings: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Run the chosen settings; each (task, setting) result is reused while its key matches, so
+    settings run in separate processes (same ``out_dir``) and a last run without ``settings``
+    prints the whole table from what they kept."""
     from rich.console import Console
     from rich.table import Table
 
@@ -92,12 +108,12 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 50) -> dict[str, An
 
     out_dir = Path(out_dir)
     tasks = (QUICK_TASK,) if quick else TASKS
-    settings = SETTINGS[:1] if quick else SETTINGS
+    chosen = _chosen(settings, quick)
     n = 1 if quick else trials
     base = load_config(ExecuteConfig, None, list(QUICK_EXECUTE) if quick else [])
     source = _source_digest()
     results: dict[str, Any] = {"trials_per_task": n, "seed": seed, "settings": {}, "paper": PAPER}
-    for name, variant, pose, use_eval in settings:
+    for name, variant, pose, use_eval in chosen:
         per_task: dict[str, Any] = {}
         for task in tasks:
             t0 = time.perf_counter()
