@@ -38,6 +38,10 @@ class SingleViewConfig:
     """... pixels at most this far apart in the image count as linked."""
     min_object_points: int = 60
     """Clusters smaller than this are noise (flying pixels, table texture artefacts)."""
+    fragment_attach_m: float = 0.03
+    """A cluster beyond the ``n_objects`` largest whose nearest point is this close to one of
+    them (and at least twice as far from every other) is a piece of that object
+    (:func:`attach_fragments`)."""
     self_filter_margin_m: float = 0.02
     """Points within this distance of a robot link are the robot's own body."""
     max_points_per_object: int = 3000
@@ -139,6 +143,34 @@ def merge_image_connected(labels: np.ndarray, pixel_index: np.ndarray, depth_m: 
     return out
 
 
+def attach_fragments(points: np.ndarray, labels: np.ndarray, kept: list[int], attach_m: float) -> np.ndarray:
+    """Relabel every cluster not in ``kept`` whose nearest point lies within ``attach_m`` of
+    exactly one kept cluster (the others at least twice as far) as that cluster.
+
+    Why: a mug seen from above shows its outer front wall and, through the opening, its inner
+    far wall; the two meet only along the thin rim at the sides, which the depth noise breaks
+    now and then. Measured (place_mug trial 9 of seed 0, a second look after a missed grasp):
+    the mug came out as two clusters 2.8 cm apart (216 and 168 points) with no image link, the
+    smaller was dropped as a third object, and MIMO reconstructed half a mug upside down; the
+    first look, linked in the image, had kept 381 of its 384 points. Objects on the table stand
+    apart (the trial scenes keep 6 cm between them), so a fragment this close belongs to one."""
+    from scipy.spatial import cKDTree
+
+    out = labels.copy()
+    if not kept:
+        return out
+    trees = [cKDTree(points[labels == k]) for k in kept]
+    for k in range(int(labels.max()) + 1 if len(labels) else 0):
+        sel = labels == k
+        if k in kept or not sel.any():
+            continue
+        d = np.array([t.query(points[sel], k=1)[0].min() for t in trees])
+        order = np.argsort(d)
+        if d[order[0]] < attach_m and (len(d) == 1 or d[order[1]] >= 2.0 * d[order[0]]):
+            out[sel] = kept[int(order[0])]
+    return out
+
+
 def segment_tabletop(
     depth_m: np.ndarray,
     K: Intrinsics,
@@ -174,10 +206,13 @@ def segment_tabletop(
             f"found {len(sizes)} object(s) on the table but the task needs {n_objects}; "
             "check that both objects are in the head camera's view and not touching"
         )
+    kept = [k for _, k in sizes[:n_objects]]
+    labels = attach_fragments(obj_pts, labels, kept, cfg.fragment_attach_m)
+    kept.sort(key=lambda k: -int((labels == k).sum()))  # largest first, as before the pieces joined
     clouds, masks = [], []
     rng = np.random.default_rng(0)
     h, w = depth_m.shape
-    for _, k in sizes[:n_objects]:
+    for k in kept:
         sel = labels == k
         c = obj_pts[sel]
         if len(c) > cfg.max_points_per_object:
