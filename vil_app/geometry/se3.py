@@ -110,3 +110,10 @@ def remove_twist(R: np.ndarray, axis: np.ndarray) -> np.ndarray:
     if n < 1e-12:  # a half turn about an axis orthogonal to ``axis``: no twist to remove
         return np.asarray(R, dtype=np.float64).copy()
     return (Rotation.from_quat([x, y, z, w]) * Rotation.from_quat(twist / n).inv()).as_matrix()
+
+
+def remove_twist_about_line(T: np.ndarray, point: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Rigid motion ``T`` without its turn about the line through ``point`` along ``direction``:
+    the swing part of its rotation, and ``point`` still carried where ``T`` carries it."""
+    R = remove_twist(T[:3, :3], direction)
+    return make_T(R, T[:3, :3] @ point + T[:3, 3] - R @ point)

@@ -22,7 +22,7 @@ import trimesh
 
 from vil_app.config import save_config
 from vil_app.errors import VilError
-from vil_app.geometry.se3 import invert_T, make_T, remove_twist, rotation_angle_deg
+from vil_app.geometry.se3 import invert_T, make_T, remove_twist_about_line, rotation_angle_deg
 from vil_app.io import atomic_write_text
 from vil_app.perception.scene import TablePlane
 from vil_app.perception.single_view import locate_held_object
@@ -211,9 +211,10 @@ class Executor:
 
     def _correct_goal(self, sim: Any, rng: np.random.Generator, T_goal: np.ndarray, T_grasp: np.ndarray,
                       src_cloud: np.ndarray, tgt_cloud: np.ndarray, table: TablePlane, report: TrialReport,
-                      symmetry_axis: np.ndarray | None = None, key: str = "in_hand") -> tuple[np.ndarray, np.ndarray]:
+                      twist_axis: tuple[np.ndarray | None, np.ndarray] | None = None, key: str = "in_hand"
+                      ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_located_goal`, and what the look decided as a line of ``execute/held``."""
-        out = self._located_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, table, report, symmetry_axis, key)
+        out = self._located_goal(sim, rng, T_goal, T_grasp, src_cloud, tgt_cloud, table, report, twist_axis, key)
         if self.rec is not None:
             m = report.metrics
             detail = "" if f"{key}_hypothesis" not in m else (
@@ -224,11 +225,13 @@ class Executor:
 
     def _located_goal(self, sim: Any, rng: np.random.Generator, T_goal: np.ndarray, T_grasp: np.ndarray,
                       src_cloud: np.ndarray, tgt_cloud: np.ndarray, table: TablePlane, report: TrialReport,
-                      symmetry_axis: np.ndarray | None, key: str) -> tuple[np.ndarray, np.ndarray]:
+                      twist_axis: tuple[np.ndarray | None, np.ndarray] | None, key: str
+                      ) -> tuple[np.ndarray, np.ndarray]:
         """Look at the held source, locate it (the grasp may have shifted it in the hand) and
         return the hand goal that brings it, as it is held now, to its planned goal.
-        ``symmetry_axis``: the source's axis (world, at the grasp) when it is symmetric about it;
-        the located turn about that axis is then dropped (unobservable, and harmless).
+        ``twist_axis``: a point on the source's own axis (None: its centroid, as for a round
+        source) and the axis direction (world, at the grasp); the located turn about that axis
+        is dropped (``ExecuteConfig.drop_in_hand_twist``).
         Returns the goal and the grasp pose that describes how the source is held now (``T_grasp``
         itself where nothing was corrected); ``key`` names the metrics."""
 
@@ -254,9 +257,15 @@ class Executor:
             log_points(self.rec, "execute/world/held/located", located, (240, 90, 40), static=False)
         centre = model.mean(axis=0)
         C = est.T_correction
-        if symmetry_axis is not None:
-            R = remove_twist(C[:3, :3], D0[:3, :3] @ symmetry_axis)
-            C = make_T(R, C[:3, :3] @ centre + C[:3, 3] - R @ centre)
+        if twist_axis is not None:
+            # the turn about the axis line is dropped; where the line passes stays where C moved it
+            point, direction = twist_axis
+            a = D0[:3, :3] @ direction
+            pivot = centre
+            if point is not None:  # the axis point nearest the centroid (a mug's handle pulls it off the axis)
+                q = D0[:3, :3] @ point + D0[:3, 3]
+                pivot = q + np.dot(centre - q, a) * a
+            C = remove_twist_about_line(C, pivot, a)
         shift = float(np.linalg.norm(C[:3, :3] @ centre + C[:3, 3] - centre))
         turn = float(rotation_angle_deg(C[:3, :3], np.eye(3)))
         report.metrics.update({f"{key}_shift_m": shift, f"{key}_turn_deg": turn, f"{key}_fitness": est.fitness,
@@ -702,7 +711,8 @@ class Executor:
             report.reason = failure
             return None
         T_goal = plan.T_goal
-        axis = cands.T_world_canon[:3, 2] if cands.round_source else None
+        axis = ((None if cands.round_source else cands.T_world_canon[:3, 3], cands.T_world_canon[:3, 2])
+                if cands.round_source or cfg.drop_in_hand_twist else None)
         T_held = T_grasp  # the grasp pose that says how the source sits in the hand
         if cfg.locate_in_hand and cfg.locate_after_lift and cands.round_source:
             T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points,

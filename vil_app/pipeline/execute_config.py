@@ -155,6 +155,17 @@ class ExecuteConfig:
     place_bottle unchanged. Mugs are not looked at then: place_mug lost one of 6 (its located
     pose at the lift was off), pour_mug was unchanged."""
     look_seconds: float = 0.4
+    drop_in_hand_twist: bool = False
+    """Drop the look's turn of the source about its own axis (the canonical frame's z) for every
+    source, as for round ones, where it is unobservable. For a mug only the handle shows that
+    turn, and neither the opening's place nor uprightness depends on it, but where the handle
+    goes does matter for a mug set into a box. Measured on the 50-trial runs of 2026-12-25
+    (seed 0, commit bb24bf9 + this option on, against efed6f9): place_mug R 0.64 -> 0.66 (4
+    mugs no longer set down on their sides, 3 more were: in trials 34 and 48 the mug had turned
+    11-14 deg in the hand and the wide search located 68-72 deg, nearly all about its axis; in
+    41 it had turned 17 deg, was located at 52, and set down upright only with that turn),
+    pour_mug 0.58 -> 0.60 (one more, one fewer, and trial 36 from the segmentation fix of
+    bb24bf9). Within a trial or two either way: off."""
     max_in_hand_shift: float = 0.10
     """A located shift larger than this (m), or a turn beyond ``max_in_hand_turn_deg``, is not
     trusted. (A bottle grasped for pouring moved 2-8 cm in the hand while it closed; with 6 cm, and
