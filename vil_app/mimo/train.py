@@ -371,5 +371,6 @@ def main(argv: list[str] | None = None) -> None:
         if a.ship and _dist_info()[0] == 0:
             print(f"shipped {export_weights(out)}")
 
+
 if __name__ == "__main__":
     main()

@@ -97,6 +97,16 @@ def in_height_band(points: np.ndarray, table: TablePlane, band: tuple[float, flo
     h = table.height(np.asarray(points, dtype=np.float64))
     return (h > band[0]) & (h < band[1])
 
+
+def _in_image(points: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray, w: int, h: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Image coordinates (N, 2) and depths (N,) of world ``points``, and the mask of those in
+    front of the camera and inside a ``w`` x ``h`` image."""
+    uv, z = project(np.asarray(points, dtype=np.float64), K, T_world_cam)
+    ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < w) & (uv[:, 1] < h)
+    return uv, z, ok
+
+
 def merge_image_connected(labels: np.ndarray, pixel_index: np.ndarray, depth_m: np.ndarray,
                           depth_step_m: float, radius_px: int = 3) -> np.ndarray:
     """Merge point clusters that are one surface in the image: linked through object pixels at
@@ -286,8 +296,7 @@ def view_consistency(depth_m: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray
     seen = d.reshape(hb, block, wb, block).min(axis=(1, 3)).ravel()
 
     def keys(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        uv, z = project(points, K, T_world_cam)
-        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < wb * block) & (uv[:, 1] < hb * block)
+        uv, z, ok = _in_image(points, K, T_world_cam, wb * block, hb * block)
         b = (uv[ok] // block).astype(np.int64)
         return b[:, 1] * wb + b[:, 0], z[ok]
 
@@ -424,9 +433,8 @@ def foot_in_view(depth_m: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray, fo
     seen through (the place is empty), as opposed to hidden behind something nearer (the hand)
     or out of the image."""
     h, w = depth_m.shape
-    uv, z = project(np.asarray(foot, dtype=np.float64), K, T_world_cam)
+    uv, z, inside = _in_image(foot, K, T_world_cam, w, h)
     u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
-    inside = (z > 0) & (u >= 0) & (v >= 0) & (u < w) & (v < h)
     if not np.any(inside):
         return 0.0
     d = depth_m[v[inside], u[inside]]

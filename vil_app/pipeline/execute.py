@@ -711,8 +711,13 @@ class Executor:
             report.reason = failure
             return None
         T_goal = plan.T_goal
-        axis = ((None if cands.round_source else cands.T_world_canon[:3, 3], cands.T_world_canon[:3, 2])
-                if cands.round_source or cfg.drop_in_hand_twist else None)
+        # the source's own axis, about which the located turn is dropped (point None: through its centroid)
+        canon = cands.T_world_canon
+        axis = None
+        if cands.round_source:
+            axis = (None, canon[:3, 2])
+        elif cfg.drop_in_hand_twist:
+            axis = (canon[:3, 3], canon[:3, 2])
         T_held = T_grasp  # the grasp pose that says how the source sits in the hand
         if cfg.locate_in_hand and cfg.locate_after_lift and cands.round_source:
             T_goal, T_held = self._correct_goal(sim, rng, T_goal, T_held, done.source, done.target.points,
