@@ -78,3 +78,25 @@ def test_table_counts_only_beneath_the_arm() -> None:
     z_mid = 0.5 * (lows[0] + lows[1])
     path = np.stack([q, q, q_down]) if lows[1] < lows[0] else np.stack([q_down, q_down, q])
     assert ArmPathChecker(spheres, T_wb, np.empty((0, 3)), plane_at(z_mid, True)).first_collision(path) == 2
+
+
+def test_the_wrist_check_at_a_palm_pose_agrees_with_the_whole_arm_at_its_joints() -> None:
+    sim, spheres, q, T_wb = _right_arm()
+    assert 0 < np.count_nonzero(spheres.hand_rigid) < len(spheres.radii)
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # the palm-fixed spheres follow the palm at any joint values
+        x = spheres.arm.random_q(rng)
+        T_world_palm = T_wb @ spheres.arm.fk(x)
+        c_world = spheres.centres(x)[spheres.hand_rigid] @ T_wb[:3, :3].T + T_wb[:3, 3]
+        predicted = spheres.hand_centres @ T_world_palm[:3, :3].T + T_world_palm[:3, 3]
+        assert np.max(np.linalg.norm(predicted - c_world, axis=1)) < 1e-9
+    T_world_palm = T_wb @ spheres.arm.fk(q)
+    wrist = spheres.hand_centres[0] @ T_world_palm[:3, :3].T + T_world_palm[:3, 3]
+    _, at_wrist = _box_points(wrist + [0.0, 0.0, spheres.radii[spheres.hand_rigid][0] + 0.015], 0.02)
+    blocked = ArmPathChecker(spheres, T_wb, at_wrist)
+    assert blocked.wrist_collides(T_world_palm) and blocked.first_collision(q[None]) == 0
+    # an obstacle at the elbow blocks the arm, not the wrist: the pre-check does not judge it
+    elbow = sim.link_pose("right_elbow")[:3, 3]
+    _, at_elbow = _box_points(elbow, 0.04)
+    beside = ArmPathChecker(spheres, T_wb, at_elbow)
+    assert not beside.wrist_collides(T_world_palm) and beside.first_collision(q[None]) == 0

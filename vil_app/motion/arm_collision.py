@@ -62,6 +62,17 @@ class ArmSpheres:
         if not self.items:
             raise ValueError(f"none of the links {sorted(wanted)} has a collision shape in {urdf}")
         self.radii = np.concatenate([r for _, _, r in self.items])
+        # the spheres on the link the palm is fixed to move with the palm alone: where a hand
+        # pose puts them needs no IK (GraspPlanner's goal pre-check)
+        last = arm.model.njoints - 1
+        rigid = np.concatenate([np.full(len(r), self.geom.geometryObjects[i].parentJoint == last)
+                                for i, _, r in self.items])
+        q_ref = 0.5 * (arm.lower + arm.upper)
+        T_ref = arm.fk(q_ref)
+        c_ref = self.centres(q_ref)[rigid]
+        self.hand_rigid = rigid
+        self.hand_centres = (c_ref - T_ref[:3, 3]) @ T_ref[:3, :3]
+        """(R, 3) centres of the spheres fixed to the palm, in the palm frame."""
 
     def centres(self, q: np.ndarray) -> np.ndarray:
         """(S, 3) sphere centres in the robot's base frame for chain joint values ``q``."""
@@ -98,18 +109,33 @@ class ArmPathChecker:
             gaps.append(float(np.min(self.table_height(c) - r)))
         return min(gaps)
 
+    def _hits(self, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Per (K, S) sphere centres (world) with radii (S,): (K,) whether any collides."""
+        cfg = self.spheres.cfg
+        hit = np.zeros(len(centres), dtype=bool)
+        if self.tree is not None:
+            d, _ = self.tree.query(centres.reshape(-1, 3), distance_upper_bound=float(radii.max()) + cfg.margin)
+            hit |= np.any(d.reshape(len(centres), -1) < radii + cfg.margin, axis=1)
+        if self.table_height is not None:
+            h = self.table_height(centres.reshape(-1, 3)).reshape(len(centres), -1)
+            hit |= np.any(h < radii + cfg.table_margin, axis=1)
+        return hit
+
+    def wrist_collides(self, T_world_palm: np.ndarray) -> bool:
+        """Whether the spheres fixed to the palm collide with the palm at ``T_world_palm``: a
+        goal that fails this fails :meth:`first_collision` at any IK solution of it, and
+        costs no IK to reject (in place_bottle trials with the wrist at a box's rim, 126 of
+        200 goal attempts were such goals and the trial ran out of attempts)."""
+        s = self.spheres
+        if not np.any(s.hand_rigid):
+            return False
+        T = np.asarray(T_world_palm, dtype=np.float64)
+        c = s.hand_centres @ T[:3, :3].T + T[:3, 3]
+        return bool(self._hits(c[None], s.radii[s.hand_rigid])[0])
+
     def first_collision(self, q_path: np.ndarray) -> int:
         """Index of the first configuration in ``q_path`` (K, dof) that collides, or -1."""
-        cfg = self.spheres.cfg
         c_all = np.stack([self.spheres.centres(q) for q in np.asarray(q_path)])
         c_all = c_all @ self.T[:3, :3].T + self.T[:3, 3]
-        r = self.spheres.radii
-        hit = np.zeros(len(c_all), dtype=bool)
-        if self.tree is not None:
-            d, _ = self.tree.query(c_all.reshape(-1, 3), distance_upper_bound=float(r.max()) + cfg.margin)
-            hit |= np.any(d.reshape(len(c_all), -1) < r + cfg.margin, axis=1)
-        if self.table_height is not None:
-            h = self.table_height(c_all.reshape(-1, 3)).reshape(len(c_all), -1)
-            hit |= np.any(h < r + cfg.table_margin, axis=1)
-        idx = np.flatnonzero(hit)
+        idx = np.flatnonzero(self._hits(c_all, self.spheres.radii))
         return int(idx[0]) if len(idx) else -1

@@ -109,19 +109,23 @@ class GraspPlanner:
         self.goal_attempts += 1
         return True
 
-    def _first_reachable_goal(self, goals: GoalOptions, T: np.ndarray, U: np.ndarray) -> list[int] | None:
+    def _first_reachable_goal(self, goals: GoalOptions, T: np.ndarray, U: np.ndarray, arm_transport: Any
+                              ) -> list[int] | None:
         """The goal options of grasp ``T`` (turned by ``U``), unraised first and nearest the
         shoulder first at each height, from the first with an IK solution at all on; tried
         before the grasp is checked and its approach planned: in a place_bottle trial that
         took 131 s, 95 candidates went through both and then had no goal in reach. (In two
         pour_bottle trials the goals out of reach were 0.75-0.87 m from the shoulder, the
-        reachable ones 0.59-0.81 m.)"""
+        reachable ones 0.59-0.81 m.) Goals where the wrist itself would meet the target
+        (``arm_transport.wrist_collides``) are left out first, without IK or an attempt spent."""
         poses = [goals.hand_goal(j, T, U) for j in range(len(goals.options))]
+        free = [not arm_transport.wrist_collides(G) for G in poses]
+        self.counts["wrist_collision_at_goal"] += len(free) - sum(free)
         dist = [np.linalg.norm(G[:3, 3] - self.shoulder) for G in poses]
         # a raised pour only where no turn at the demonstrated height is in reach: sorted by
         # distance alone, every goal of 6 pour_mug trials was the highest (nearest the
         # shoulder), and 3 of them poured outside the rim or not at all
-        order = [int(j) for j in np.lexsort((dist, goals.raise_rank))]
+        order = [int(j) for j in np.lexsort((dist, goals.raise_rank)) if free[j]]
         for i, j in enumerate(order):
             if not self._spend_goal_attempt():
                 return None
@@ -278,7 +282,7 @@ class GraspPlanner:
                 self.counts["grasp_unreachable"] += 1
                 continue
             if k not in goal_order:
-                goal_order[k] = self._first_reachable_goal(goals, T, U)
+                goal_order[k] = self._first_reachable_goal(goals, T, U, arm_transport)
             options = goal_order[k]
             if options is None:
                 self.counts["goal_unreachable"] += 1
