@@ -239,3 +239,16 @@ def test_a_missed_grasp_is_seen_and_tried_again(skill_dir: Path, tmp_path: Path,
     assert t.reason  # the second attempt ran to an outcome of its own
     said = read_texts(tmp_path / "run" / "execute.rrd", "/execute/left_behind")
     assert said[0].endswith("still on the table: missed") and "backed off" in said[1]
+
+
+def test_the_evaluator_is_left_out_for_a_category_it_ranks_poorly(skill_dir: Path) -> None:
+    from vil_app.grasping.evaluator import load_evaluator
+    from vil_app.pipeline.execute import Executor
+
+    skill = Skill.load(skill_dir)
+    auc = load_evaluator().meta["metrics"][f"holdout_auc_{skill.source_category}"]
+    below = Executor(skill, load_config(ExecuteConfig, None, [f"evaluator_min_auc={auc + 0.01}"]))
+    assert below.evaluator is None and f"{auc:.3f}" in below.evaluator_note
+    at = Executor(skill, load_config(ExecuteConfig, None, [f"evaluator_min_auc={auc - 0.01}"]))
+    assert at.evaluator is not None and at.evaluator_note == "on"
+    assert Executor(skill, load_config(ExecuteConfig, None, ["use_evaluator=false"])).evaluator is None

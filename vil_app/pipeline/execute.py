@@ -174,10 +174,18 @@ class Executor:
                 f"{self.target_field.descriptor_dim}-d; re-run `vil-app learn` with these weights"
             )
         self.evaluator = None
+        self.evaluator_note = "off (use_evaluator false)"
         if cfg.use_evaluator:
             from vil_app.grasping.evaluator import load_evaluator
 
             self.evaluator = load_evaluator()
+            self.evaluator_note = "on"
+            auc = self.evaluator.meta.get("metrics", {}).get(f"holdout_auc_{skill.source_category}")
+            if cfg.evaluator_min_auc > 0 and (auc is None or auc < cfg.evaluator_min_auc):
+                self.evaluator = None
+                self.evaluator_note = (f"off: held-out AUC on {skill.source_category} "
+                                       + ("unknown" if auc is None else f"{auc:.3f}")
+                                       + f" < evaluator_min_auc {cfg.evaluator_min_auc}")
         self.side = skill.hand_side
         self.hand = load_hand(side=self.side)  # type: ignore[arg-type]
         self._arm_spheres: Any = None
@@ -437,6 +445,7 @@ class Executor:
             src, tgt = trial_instances(skill.source_category, skill.target_category, cfg.split,
                                        1000 * cfg.seed + index, self.objects)
         report = TrialReport(index, src.name, tgt.name, timings=lap.timings)
+        report.metrics["evaluator"] = self.evaluator_note
         sim = self._load_scene(src, tgt, rng, report)
         if report.reason:
             return self._finish(report, sim)

@@ -69,6 +69,10 @@ class ExecuteConfig:
     """The skill's own grasps (those the GMM was fitted to, which held in learn's trials) that
     join the GMM draws as candidates, at most this many."""
     use_evaluator: bool = True
+    evaluator_min_auc: float = 0.0
+    """The evaluator ranks and refines the grasps of a source category only where its held-out
+    AUC on that category (its training metrics, ``holdout_auc_<category>``) is at least this;
+    elsewhere the grasps keep the skill's order, as without ``use_evaluator``."""
     xi: float = 0.9
     """Refine a grasp when the evaluator's success probability is below this."""
     refine_lr: float = 1e-3
