@@ -252,3 +252,5 @@ def test_the_evaluator_is_left_out_for_a_category_it_ranks_poorly(skill_dir: Pat
     at = Executor(skill, load_config(ExecuteConfig, None, [f"evaluator_min_auc={auc - 0.01}"]))
     assert at.evaluator is not None and at.evaluator_note == "on"
     assert Executor(skill, load_config(ExecuteConfig, None, ["use_evaluator=false"])).evaluator is None
+    with pytest.raises(VilError, match="evaluator_min_auc"):
+        load_config(ExecuteConfig, None, ["evaluator_min_auc=1.5"])

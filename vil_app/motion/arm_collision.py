@@ -122,7 +122,7 @@ class ArmPathChecker:
         return hit
 
     def wrist_collides(self, T_world_palm: np.ndarray) -> bool:
-        """Whether the spheres fixed to the palm collide with the palm at ``T_world_palm``: a
+        """Whether the spheres fixed to the palm collide when the palm is at ``T_world_palm``: a
         goal that fails this fails :meth:`first_collision` at any IK solution of it, and
         costs no IK to reject (in place_bottle trials with the wrist at a box's rim, 126 of
         200 goal attempts were such goals and the trial ran out of attempts)."""

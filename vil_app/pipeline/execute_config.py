@@ -254,3 +254,5 @@ class ExecuteConfig:
         require_positive(self, "grasp_attempts", "missed_grasp_distance", "back_off_height")
         if self.first_trial < 0:
             raise VilError(f"config ExecuteConfig.first_trial must be >= 0, got {self.first_trial!r}")
+        if not 0.0 <= self.evaluator_min_auc <= 1.0:
+            raise VilError(f"config ExecuteConfig.evaluator_min_auc is an AUC, in [0, 1]; got {self.evaluator_min_auc!r}")
