@@ -31,11 +31,13 @@ PAPER = {  # Table "tab:isaac" of the paper: (G, R) per task, T7-T10
     "NIFT (paper)": {"place_mug": (0.80, 0.62), "pour_mug": (0.92, 0.80), "place_bottle": (0.86, 0.08),
                      "pour_bottle": (0.92, 0.68), "mean": (0.88, 0.55)},
 }
-SETTINGS = (  # name, MIMO variant, pose, evaluator
-    ("mimo4 upright", "mimo4", "upright", True),
-    ("mimo4 arbitrary", "mimo4", "arbitrary", True),
-    ("mimo4 no-eval upright", "mimo4", "upright", False),
-    ("ndf upright", "ndf", "upright", False),
+SETTINGS: tuple[tuple[str, str, str, dict[str, Any]], ...] = (  # name, MIMO variant, pose, ExecuteConfig changes
+    ("mimo4 upright", "mimo4", "upright", {}),
+    ("mimo4 arbitrary", "mimo4", "arbitrary", {}),
+    # the defaults leave the evaluator out where it ranks a category poorly (evaluator_min_auc): here it is on for all
+    ("mimo4 eval-all upright", "mimo4", "upright", {"evaluator_min_auc": 0.0}),
+    ("mimo4 no-eval upright", "mimo4", "upright", {"use_evaluator": False}),
+    ("ndf upright", "ndf", "upright", {"use_evaluator": False}),
 )
 
 
@@ -83,7 +85,7 @@ def _result_key(cfg_dict: dict[str, Any], skill_dir: Path, source: str) -> str:
     return h.hexdigest()
 
 
-def _chosen(names: tuple[str, ...] | None, quick: bool) -> tuple[tuple[str, str, str, bool], ...]:
+def _chosen(names: tuple[str, ...] | None, quick: bool) -> tuple[tuple[str, str, str, dict[str, Any]], ...]:
     """The settings to run: all of them, the first under ``quick``, or those named."""
     if names is None:
         return SETTINGS[:1] if quick else SETTINGS
@@ -113,14 +115,14 @@ def run(out_dir: Path, quick: bool, seed: int, trials: int = 50,
     base = load_config(ExecuteConfig, None, list(QUICK_EXECUTE) if quick else [])
     source = _source_digest()
     results: dict[str, Any] = {"trials_per_task": n, "seed": seed, "settings": {}, "paper": PAPER}
-    for name, variant, pose, use_eval in chosen:
+    for name, variant, pose, changes in chosen:
         per_task: dict[str, Any] = {}
         for task in tasks:
             t0 = time.perf_counter()
             slug = f"{task}_{name.replace(' ', '_')}"
             try:
                 skill_dir = _skill(task, variant, out_dir / "skills", seed, quick)
-                cfg = dataclasses.replace(base, trials=n, seed=seed, pose=pose, split="test", use_evaluator=use_eval)
+                cfg = dataclasses.replace(base, trials=n, seed=seed, pose=pose, split="test", **changes)
                 key = _result_key(to_dict(cfg), skill_dir, source)
                 kept = out_dir / "results" / f"{slug}.json"
                 if kept.is_file() and (old := json.loads(kept.read_text())).get("key") == key:

@@ -69,10 +69,13 @@ class ExecuteConfig:
     """The skill's own grasps (those the GMM was fitted to, which held in learn's trials) that
     join the GMM draws as candidates, at most this many."""
     use_evaluator: bool = True
-    evaluator_min_auc: float = 0.0
+    evaluator_min_auc: float = 0.8
     """The evaluator ranks and refines the grasps of a source category only where its held-out
     AUC on that category (its training metrics, ``holdout_auc_<category>``) is at least this;
-    elsewhere the grasps keep the skill's order, as without ``use_evaluator``."""
+    elsewhere the grasps keep the skill's order, as without ``use_evaluator`` (0 = everywhere).
+    The shipped evaluator ranks mugs poorly (held-out AUC 0.73; bottles 0.85, bowls 0.82,
+    containers 0.91): in the 50-trial bench of seed 0 the mug skills did better without it
+    (place_mug G / R 0.94 / 0.70 against 0.88 / 0.64, pour_mug 0.86 / 0.60 against 0.84 / 0.58)."""
     xi: float = 0.9
     """Refine a grasp when the evaluator's success probability is below this."""
     refine_lr: float = 1e-3
