@@ -695,7 +695,8 @@ class Executor:
         if pushed > cfg.approach_push_tolerance:
             report.reason = "collision_at_approach"
             return None
-        sim.set_hand(side, 1.0, 1.0, 0.6)
+        squeeze = cfg.grasp_check.trial.squeeze  # as the grasp check closed on the reconstruction
+        sim.set_hand(side, squeeze, squeeze, 0.6)
         z0 = sim.object_pose("source")[2, 3]
         T_palm0 = sim.link_pose(f"{side}_palm")
         T_rel0 = invert_T(T_palm0) @ sim.object_pose("source")

@@ -99,7 +99,7 @@ class GraspTrialConfig:
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
     def __post_init__(self) -> None:
-        require_positive(self, "approach_time", "close_time", "lift_height", "lift_time", "hold_time",
+        require_positive(self, "approach_time", "close_time", "squeeze", "lift_height", "lift_time", "hold_time",
                          "approach_move_tol", "lift_settle_translation", "lift_settle_rotation_deg",
                          "drift_translation", "drift_rotation_deg", "turn_time", "turn_drift_translation",
                          "turn_drift_rotation_deg")
@@ -509,7 +509,16 @@ class GraspCheckConfig:
     reconstructions have thin walls: their volume was 0.33-0.70 of the true mug's (median 0.55,
     13 place_mug and pour_mug trials of seed 0, 2026-12-24), so the check lifted a mug half as
     heavy as the one the robot then dropped."""
-    trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
+    trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True, squeeze=1.4))
+    """The check's own trial; its ``squeeze`` is also the value the robot's hand closes to at
+    execution, so that the check holds the reconstruction as the robot will hold the object.
+    1.4 (targets 40 % beyond the fully closed angles, each finger's force still capped by its
+    drive's limit) rather than learn's 1.0: a finger nearly closed on a thin part (a neck, a
+    handle) is short of its target by a little and pressed with a fraction of its force. In the
+    50-trial bench of seed 0 at 614a53a, of the 7 pour_bottle trials that poured outside the rim
+    (the bottle slid 8-14 cm along its axis in the hand on the way) all 7 poured in with 1.4,
+    and 3 of the 7 pour_mug trials that dropped the mug held it (the same trials, the same
+    check)."""
 
     def __post_init__(self) -> None:
         require_positive(self, "confirmations")
