@@ -254,3 +254,16 @@ def test_the_evaluator_is_left_out_for_a_category_it_ranks_poorly(skill_dir: Pat
     assert Executor(skill, load_config(ExecuteConfig, None, ["use_evaluator=false"])).evaluator is None
     with pytest.raises(VilError, match="evaluator_min_auc"):
         load_config(ExecuteConfig, None, ["evaluator_min_auc=1.5"])
+
+
+def test_a_pour_squeezes_harder_than_a_place_and_the_check_closes_as_the_hand(skill_dir: Path) -> None:
+    from vil_app.pipeline.execute import Executor
+
+    skill = Skill.load(skill_dir)
+    assert skill.kind == "pour"
+    pour = Executor(skill, load_config(ExecuteConfig, None, ["pour_squeeze=1.3"]))
+    assert pour.cfg.grasp_check.trial.squeeze == 1.3 and pour.cfg.grasp_check.trial.on_table
+    same = Executor(skill, load_config(ExecuteConfig, None, ["pour_squeeze=null", "grasp_check.trial.squeeze=1.1"]))
+    assert same.cfg.grasp_check.trial.squeeze == 1.1
+    with pytest.raises(VilError, match="pour_squeeze"):
+        load_config(ExecuteConfig, None, ["pour_squeeze=0"])

@@ -162,6 +162,9 @@ class Executor:
         from vil_app.robots import get_robot
 
         get_robot(cfg.robot)  # unknown robot -> VilError listing the known ones
+        if skill.kind == "pour" and cfg.pour_squeeze is not None:
+            trial = dataclasses.replace(cfg.grasp_check.trial, squeeze=cfg.pour_squeeze)
+            cfg = dataclasses.replace(cfg, grasp_check=dataclasses.replace(cfg.grasp_check, trial=trial))
         self.skill, self.cfg, self.rec, self.objects = skill, cfg, rec, objects
         variant = cfg.mimo_variant or skill.mimo_variant
         if fields is None:
@@ -696,6 +699,7 @@ class Executor:
             report.reason = "collision_at_approach"
             return None
         squeeze = cfg.grasp_check.trial.squeeze  # as the grasp check closed on the reconstruction
+        report.metrics["squeeze"] = squeeze
         sim.set_hand(side, squeeze, squeeze, 0.6)
         z0 = sim.object_pose("source")[2, 3]
         T_palm0 = sim.link_pose(f"{side}_palm")

@@ -235,6 +235,13 @@ class ExecuteConfig:
     grasp_check: GraspCheckConfig = field(default_factory=GraspCheckConfig)
     """Reachable candidates are first tried in simulation on the source's reconstruction (on a
     table); those that drop it are tried last."""
+    pour_squeeze: float | None = 1.4
+    """Where the skill pours, the hand squeezes to this at the grasp and in its check, instead
+    of ``grasp_check.trial.squeeze`` (None: the same). A pour turns the source over and loads
+    the grip along its axis; a place presses the source down so that it settles flat in the
+    hand, which a hard grip stops. 50 trials of seed 0 (87c1053, 1.4 for both kinds, against
+    614a53a at 1.0): pour_bottle R 0.84 -> 0.98, pour_mug 0.60 -> 0.64; place_bottle 0.86 ->
+    0.76 and place_mug 0.70 -> 0.54 (set down on their side 9 and 15 times, were 5 and 8)."""
     register_frames: bool = True
     """Refine the object-frame transfers by ICP onto the completed and observed clouds."""
     completion_points: int = 1500
@@ -257,5 +264,7 @@ class ExecuteConfig:
         require_positive(self, "grasp_attempts", "missed_grasp_distance", "back_off_height")
         if self.first_trial < 0:
             raise VilError(f"config ExecuteConfig.first_trial must be >= 0, got {self.first_trial!r}")
+        if self.pour_squeeze is not None and not self.pour_squeeze > 0:
+            raise VilError(f"config ExecuteConfig.pour_squeeze must be > 0 or null, got {self.pour_squeeze!r}")
         if not 0.0 <= self.evaluator_min_auc <= 1.0:
             raise VilError(f"config ExecuteConfig.evaluator_min_auc is an AUC, in [0, 1]; got {self.evaluator_min_auc!r}")

@@ -509,16 +509,18 @@ class GraspCheckConfig:
     reconstructions have thin walls: their volume was 0.33-0.70 of the true mug's (median 0.55,
     13 place_mug and pour_mug trials of seed 0, 2026-12-24), so the check lifted a mug half as
     heavy as the one the robot then dropped."""
-    trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True, squeeze=1.4))
+    trial: GraspTrialConfig = field(default_factory=lambda: GraspTrialConfig(on_table=True))
     """The check's own trial; its ``squeeze`` is also the value the robot's hand closes to at
     execution, so that the check holds the reconstruction as the robot will hold the object.
-    1.4 (targets 40 % beyond the fully closed angles, each finger's force still capped by its
-    drive's limit) rather than learn's 1.0: a finger nearly closed on a thin part (a neck, a
-    handle) is short of its target by a little and pressed with a fraction of its force. In the
-    50-trial bench of seed 0 at 614a53a, of the 7 pour_bottle trials that poured outside the rim
-    (the bottle slid 8-14 cm along its axis in the hand on the way) all 7 poured in with 1.4,
-    and 3 of the 7 pour_mug trials that dropped the mug held it (the same trials, the same
-    check)."""
+    Above 1 the finger targets lie beyond the fully closed angles (each finger's force still
+    capped by its drive's limit), so a finger nearly closed on a thin part presses with its
+    full force. Measured with ``--set grasp_check.trial.squeeze=1.4`` (50 trials of seed 0,
+    commit 87c1053): the 7 pour_bottle trials of 614a53a that poured outside the rim (the
+    bottle slid 8-14 cm along its axis in the hand) all poured in, and 3 of the 7 pour_mug
+    trials that dropped the mug held it; but over the 50 trials place_mug fell from R 0.70
+    to 0.54 (the rim squeezed harder turned the mug in the hand: set down on its side 15
+    times, was 8) and pour_mug rose only from 0.60 to 0.64, so 1.0 stays the default
+    (``docs/benchmarks.md``)."""
 
     def __post_init__(self) -> None:
         require_positive(self, "confirmations")
