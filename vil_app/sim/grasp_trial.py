@@ -518,9 +518,9 @@ class GraspCheckConfig:
     commit 87c1053): the 7 pour_bottle trials of 614a53a that poured outside the rim (the
     bottle slid 8-14 cm along its axis in the hand) all poured in, and 3 of the 7 pour_mug
     trials that dropped the mug held it; but over the 50 trials place_mug fell from R 0.70
-    to 0.54 (the rim squeezed harder turned the mug in the hand: set down on its side 15
-    times, was 8) and pour_mug rose only from 0.60 to 0.64, so 1.0 stays the default
-    (``docs/benchmarks.md``)."""
+    to 0.54 and place_bottle from 0.86 to 0.76 (set down on their side 15 and 9 times, were 8
+    and 5), while pour_bottle rose from 0.84 to 0.98 and pour_mug from 0.60 to 0.64: 1.0 stays
+    the default, and a pouring skill uses ``ExecuteConfig.pour_squeeze``."""
 
     def __post_init__(self) -> None:
         require_positive(self, "confirmations")
