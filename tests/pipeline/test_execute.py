@@ -266,4 +266,4 @@ def test_a_pour_squeezes_harder_than_a_place_and_the_check_closes_as_the_hand(sk
     same = Executor(skill, load_config(ExecuteConfig, None, ["pour_squeeze=null", "grasp_check.trial.squeeze=1.1"]))
     assert same.cfg.grasp_check.trial.squeeze == 1.1
     with pytest.raises(VilError, match="pour_squeeze"):
-        load_config(ExecuteConfig, None, ["pour_squeeze=0"])
+        load_config(ExecuteConfig, None, ["pour_squeeze=-1"])

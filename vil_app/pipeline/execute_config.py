@@ -264,7 +264,7 @@ class ExecuteConfig:
         require_positive(self, "grasp_attempts", "missed_grasp_distance", "back_off_height")
         if self.first_trial < 0:
             raise VilError(f"config ExecuteConfig.first_trial must be >= 0, got {self.first_trial!r}")
-        if self.pour_squeeze is not None and not self.pour_squeeze > 0:
-            raise VilError(f"config ExecuteConfig.pour_squeeze must be > 0 or null, got {self.pour_squeeze!r}")
+        if self.pour_squeeze is not None and not self.pour_squeeze >= 0:
+            raise VilError(f"config ExecuteConfig.pour_squeeze must be >= 0 or null, got {self.pour_squeeze!r}")
         if not 0.0 <= self.evaluator_min_auc <= 1.0:
             raise VilError(f"config ExecuteConfig.evaluator_min_auc is an AUC, in [0, 1]; got {self.evaluator_min_auc!r}")

@@ -99,7 +99,7 @@ class GraspTrialConfig:
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
     def __post_init__(self) -> None:
-        require_positive(self, "approach_time", "close_time", "squeeze", "lift_height", "lift_time", "hold_time",
+        require_positive(self, "approach_time", "close_time", "lift_height", "lift_time", "hold_time",
                          "approach_move_tol", "lift_settle_translation", "lift_settle_rotation_deg",
                          "drift_translation", "drift_rotation_deg", "turn_time", "turn_drift_translation",
                          "turn_drift_rotation_deg")
