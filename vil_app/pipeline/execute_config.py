@@ -238,10 +238,11 @@ class ExecuteConfig:
     pour_squeeze: float | None = 1.4
     """Where the skill pours, the hand squeezes to this at the grasp and in its check, instead
     of ``grasp_check.trial.squeeze`` (None: the same). A pour turns the source over and loads
-    the grip along its axis; a place presses the source down so that it settles flat in the
-    hand, which a hard grip stops. 50 trials of seed 0 (87c1053, 1.4 for both kinds, against
-    614a53a at 1.0): pour_bottle R 0.84 -> 0.98, pour_mug 0.60 -> 0.64; place_bottle 0.86 ->
-    0.76 and place_mug 0.70 -> 0.54 (set down on their side 9 and 15 times, were 5 and 8)."""
+    the grip along its axis, where a bottle slid 8-14 cm in the hand at 1.0. 50 trials of seed
+    0 (87c1053, 1.4 for both kinds, against 614a53a at 1.0): pour_bottle R 0.84 -> 0.98,
+    pour_mug 0.60 -> 0.64; but place_bottle 0.86 -> 0.76 and place_mug 0.70 -> 0.54 (set down
+    on their side 9 and 15 times, were 5 and 8; relaxing to 1.0 before the set-down did not
+    help), so places keep ``grasp_check.trial.squeeze``."""
     register_frames: bool = True
     """Refine the object-frame transfers by ICP onto the completed and observed clouds."""
     completion_points: int = 1500
