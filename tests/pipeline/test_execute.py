@@ -65,6 +65,10 @@ def test_one_trial_end_to_end(skill_dir: Path, tmp_path: Path) -> None:
         assert data["first_attempt_grasp_success"] == float(t.metrics["first_attempt_grasp_success"])
         # the robot's look for a source left behind, as the recording shows it
         assert read_texts(tmp_path / "run" / "execute.rrd", "/execute/left_behind")[0].startswith("attempt 1")
+        # a pouring skill closes the hand to pour_squeeze, and the recording says so
+        closed = read_texts(tmp_path / "run" / "execute.rrd", "/execute/close")
+        assert t.metrics["squeeze"] == cfg.pour_squeeze
+        assert closed[0] == f"closing to squeeze {cfg.pour_squeeze:.2f} (pour skill); evaluator off (use_evaluator false)"
         if t.metrics["grasp_attempts"] > 1:
             assert t.metrics["attempt_1"].startswith("missed")
             if not t.grasp_success and "first_failure" in t.metrics:  # the trial fails as its first grasp did

@@ -700,6 +700,9 @@ class Executor:
             return None
         squeeze = cfg.grasp_check.trial.squeeze  # as the grasp check closed on the reconstruction
         report.metrics["squeeze"] = squeeze
+        if self.rec is not None:
+            self.rec.log("execute/close", _rr().TextLog(
+                f"closing to squeeze {squeeze:.2f} ({self.skill.kind} skill); evaluator {self.evaluator_note}"))
         sim.set_hand(side, squeeze, squeeze, 0.6)
         z0 = sim.object_pose("source")[2, 3]
         T_palm0 = sim.link_pose(f"{side}_palm")

@@ -514,13 +514,8 @@ class GraspCheckConfig:
     execution, so that the check holds the reconstruction as the robot will hold the object.
     Above 1 the finger targets lie beyond the fully closed angles (each finger's force still
     capped by its drive's limit), so a finger nearly closed on a thin part presses with its
-    full force. Measured with ``--set grasp_check.trial.squeeze=1.4`` (50 trials of seed 0,
-    commit 87c1053): the 7 pour_bottle trials of 614a53a that poured outside the rim (the
-    bottle slid 8-14 cm along its axis in the hand) all poured in, and 3 of the 7 pour_mug
-    trials that dropped the mug held it; but over the 50 trials place_mug fell from R 0.70
-    to 0.54 and place_bottle from 0.86 to 0.76 (set down on their side 15 and 9 times, were 8
-    and 5), while pour_bottle rose from 0.84 to 0.98 and pour_mug from 0.60 to 0.64: 1.0 stays
-    the default, and a pouring skill uses ``ExecuteConfig.pour_squeeze``."""
+    full force. 1.0 by default; a pouring skill uses ``ExecuteConfig.pour_squeeze`` instead
+    (its docstring has the 50-trial measurements)."""
 
     def __post_init__(self) -> None:
         require_positive(self, "confirmations")
