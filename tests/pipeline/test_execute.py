@@ -120,6 +120,26 @@ def test_same_seed_same_outcome(skill_dir: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def test_bench_learn_gmm_quality_transfers_as_execution_does(skill_dir: Path) -> None:
+    """`vil-app bench learn`'s GMM quality on tiny settings: 4 grasps over 2 unseen mugs, each
+    transferred with execution's own transfer settings and tried in SAPIEN, parts read from the
+    generator's labels."""
+    from vil_app.bench.learn import gmm_quality
+    from vil_app.pipeline.execute_config import transfer_config
+
+    q = gmm_quality(skill_dir, REPO_ROOT / "demos" / QUICK_TASK, n_grasps=4, n_instances=2, seed=0, workers=1)
+    assert q["demo_part"] == "handle"  # the bundled pour_mug demo grasps the handle
+    assert [r["grasps"] for r in q["per_instance"]] == [2, 2]
+    assert [r["instance"] for r in q["per_instance"]] == ["mug_test_0000", "mug_test_0001"]
+    for r in q["per_instance"]:
+        assert sum(r["parts"].values()) == r["grasps"]
+    assert q["success_and_relevant"] <= min(q["grasp_success"], q["task_relevance"])
+    expected = transfer_config(ExecuteConfig(), 0)
+    assert q["transfer"]["grasp_iters"] == expected.grasp_iters == ExecuteConfig().grasp_transfer_iters
+    assert q["transfer"]["object_starts"] == expected.object_starts
+
+
+@pytest.mark.slow
 def test_bench_grasp_framework_quick_resumes(skill_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "bench"
     shutil.copytree(skill_dir, out / "skills" / f"{QUICK_TASK}_mimo4")

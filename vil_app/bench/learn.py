@@ -6,8 +6,9 @@
 2. determinism: a second cold run into another directory gives bit-identical GMM parameters;
 3. GMM quality: ``trials`` grasps sampled from the learned GMM (canonical frame), spread over
    unseen ``test`` instances of the source category (full-view clouds in their canonical pose),
-   transferred to each instance with MIMO (``grasping.inference.transfer_grasps``, the path
-   execution takes), then SAPIEN grasp trials
+   transferred to each instance with MIMO (``grasping.inference.transfer_grasps`` with
+   execution's ``transfer_config``: the object frame found by descriptors and registration, the
+   grasps riding on it as ``vil-app execute`` transfers them), then SAPIEN grasp trials
    (success rate) and task relevance: the semantic part (``part_labels``) under the grasp centre
    equals the part the demonstrator grasped (from the synthetic demo's ground truth).
 
@@ -84,9 +85,10 @@ def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int
     import trimesh
 
     from vil_app.grasping.hand_model import load_hand
-    from vil_app.grasping.inference import TransferConfig, transfer_grasps
+    from vil_app.grasping.inference import transfer_grasps
     from vil_app.mimo.field import load_field_file
     from vil_app.objects import get_category
+    from vil_app.pipeline.execute_config import ExecuteConfig, transfer_config
     from vil_app.pipeline.learn import LearnConfig, mimo_weight_file
     from vil_app.pipeline.skill import Skill
     from vil_app.sim.grasp_trial import run_grasp_trials
@@ -101,6 +103,7 @@ def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int
     samples = sk.sample_grasps(n_grasps, rng)
     cat = get_category(sk.source_category)
     per = np.array_split(np.arange(n_grasps), n_instances)
+    exec_cfg = ExecuteConfig()
     rows = []
     succ, rel = [], []
     t0 = time.perf_counter()
@@ -110,7 +113,7 @@ def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int
         obj = cat.sample("test", k)
         pts, _ = trimesh.sample.sample_surface(obj.mesh, len(sk.canonical_cloud), seed=seed + k)
         tg = transfer_grasps(field, sk.canonical_cloud, samples[idx], sk.hand_query_points, np.asarray(pts),
-                             TransferConfig(seed=seed + k))
+                             transfer_config(exec_cfg, seed + k))
         T = tg.T_world_hand
         ok = [r.success for r in run_grasp_trials(obj, T, trial_cfg, seed=seed + k, workers=workers)]
         parts = grasp_parts(obj, T, hand)
@@ -122,6 +125,7 @@ def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int
             "grasp_success": float(np.mean(succ)), "task_relevance": float(np.mean(rel)),
             "success_and_relevant": float(np.mean(np.array(succ) & np.array(rel))),
             "canonical_success_untransferred": float(np.mean(canon_ok)), "per_instance": rows,
+            "transfer": {k: v for k, v in dataclasses.asdict(transfer_config(exec_cfg, seed)).items() if k != "seed"},
             "seconds": round(time.perf_counter() - t0, 1)}
 
 

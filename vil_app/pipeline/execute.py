@@ -26,7 +26,7 @@ from vil_app.geometry.se3 import invert_T, make_T, remove_twist_about_line, rota
 from vil_app.io import atomic_write_text
 from vil_app.perception.scene import TablePlane
 from vil_app.perception.single_view import locate_held_object
-from vil_app.pipeline.execute_config import ExecuteConfig
+from vil_app.pipeline.execute_config import ExecuteConfig, transfer_config
 from vil_app.pipeline.target_completion import complete_target
 from vil_app.pipeline.trial_results import (
     Candidates,
@@ -563,14 +563,7 @@ class Executor:
         return Completed(mesh, cloud, target)
 
     def _transfer_config(self, rng: np.random.Generator) -> Any:
-        from vil_app.grasping.inference import TransferConfig
-        from vil_app.mimo.transfer import RegistrationConfig
-
-        cfg = self.cfg
-        return TransferConfig(object_starts=cfg.object_transfer_starts, object_iters=cfg.object_transfer_iters,
-                              grasp_iters=cfg.grasp_transfer_iters, placement_iters=cfg.placement_transfer_iters,
-                              seed=int(rng.integers(1 << 31)),
-                              registration=RegistrationConfig(enabled=cfg.register_frames))
+        return transfer_config(self.cfg, int(rng.integers(1 << 31)))
 
     def _grasp_candidates(self, sim: Any, seen: Seen, done: Completed, tcfg: Any, rng: np.random.Generator,
                           index: int, report: TrialReport, lap: _Laps) -> Candidates:

@@ -7,7 +7,9 @@ from typing import Literal
 
 from vil_app.config import require_positive
 from vil_app.errors import VilError
+from vil_app.grasping.inference import TransferConfig
 from vil_app.mimo.field import MiseConfig
+from vil_app.mimo.transfer import RegistrationConfig
 from vil_app.motion.approach import ApproachConfig
 from vil_app.motion.arm_collision import ArmCheckConfig
 from vil_app.perception.single_view import HeldObjectConfig, LeftBehindConfig
@@ -269,3 +271,12 @@ class ExecuteConfig:
             raise VilError(f"config ExecuteConfig.pour_squeeze must be >= 0 or null, got {self.pour_squeeze!r}")
         if not 0.0 <= self.evaluator_min_auc <= 1.0:
             raise VilError(f"config ExecuteConfig.evaluator_min_auc is an AUC, in [0, 1]; got {self.evaluator_min_auc!r}")
+
+
+def transfer_config(cfg: ExecuteConfig, seed: int) -> TransferConfig:
+    """How execution transfers the skill's grasps and placement onto observed objects (also
+    what ``vil-app bench learn`` transfers its GMM samples with, so that it measures the grasps
+    the robot would be given)."""
+    return TransferConfig(object_starts=cfg.object_transfer_starts, object_iters=cfg.object_transfer_iters,
+                          grasp_iters=cfg.grasp_transfer_iters, placement_iters=cfg.placement_transfer_iters,
+                          seed=seed, registration=RegistrationConfig(enabled=cfg.register_frames))
