@@ -194,6 +194,8 @@ def test_place_trials_set_the_source_down(tmp_path: Path) -> None:
         assert t.rearrange_success == (t.reason == "success")
         # the guarded descent ran, the hand let go and moved away, and the target was watched
         assert 0.0 <= t.metrics["lowered_m"] <= cfg.place.max_descent + cfg.place.press + 1e-6
+        if t.metrics["touched_at_m"] is not None:  # it stopped within a step of the first contact
+            assert t.metrics["lowered_m"] - t.metrics["touched_at_m"] <= cfg.place.press + cfg.place.descent_step + 1e-6
         assert t.metrics.get("retreat") != "unreachable"
         assert t.metrics["target_moved_m"] >= 0.0
         # the transport ended above the goal, the mug clear of the container's rim

@@ -816,7 +816,7 @@ class Executor:
 
     def _set_down(self, sim: Any, T_goal: np.ndarray, report: TrialReport) -> list[np.ndarray]:
         """Place: lower the hand until the source touches something (a guarded move, as with a
-        wrist force sensor; here the simulator's contacts), press a little further, open the hand,
+        wrist force sensor; here the simulator's contacts; ``place.press`` further), open the hand,
         move it away (``place.retreat_along``) and let the source come to rest. Returns the source's
         poses over ``place.rest_seconds`` after ``place.settle_seconds``, as learn's
         rearrangement trials do. (Opened where the transport ended, a mug fell the last 3 cm into

@@ -23,10 +23,17 @@ class PlaceConfig:
 
     max_descent: float = 0.03
     """m the hand may go below the goal looking for contact."""
-    descent_step: float = 0.003
-    descent_step_seconds: float = 0.05
-    press: float = 0.01
-    """m further down after the first contact (sets a source that tilted in the hand flat)."""
+    descent_step: float = 0.001
+    descent_step_seconds: float = 0.02
+    """The guarded descent's steps (5 cm/s): fine, so that it stops within 1 mm of the first
+    contact (with 3 mm steps it pushed on for up to one more step)."""
+    press: float = 0.0
+    """m further down after the first contact. A mug held by its handle hangs from it as from a
+    hinge: pushed down on its foot (1 cm, the value until 2026-12-25) it turned in the hand and
+    toppled when the hand let go. Stopping at the first contact in 1 mm steps, over 50 trials
+    each of seeds 0 and 1: place_mug 0.70 -> 0.76 and 0.54 -> 0.66 (set down on its side 8 -> 5
+    and 12 -> 5 times; no trial lost), place_bottle 0.86 -> 0.84 and 0.74 -> 0.76 (80 of 100
+    placed either way)."""
     support_normal_z: float = 0.7
     """Only a contact whose normal is this near vertical stops the descent: a wall is not what the
     source stands on (in two place trials the source touched something at the goal itself, was
