@@ -293,3 +293,11 @@ def test_a_pour_squeezes_harder_than_a_place_and_the_check_closes_as_the_hand(sk
     assert same.cfg.grasp_check.trial.squeeze == 1.1
     with pytest.raises(VilError, match="pour_squeeze"):
         load_config(ExecuteConfig, None, ["pour_squeeze=-1"])
+
+
+def test_a_set_down_that_could_not_finish_is_refused() -> None:
+    for bad, name in (("place.descent_step=0", "descent_step"), ("place.press=-0.01", "press"),
+                      ("place.max_descent=-0.03", "max_descent")):
+        with pytest.raises(VilError, match=f"PlaceConfig.{name}"):
+            load_config(ExecuteConfig, None, [bad])
+    assert load_config(ExecuteConfig, None, ["place.press=0.0"]).place.press == 0.0

@@ -52,6 +52,12 @@ class PlaceConfig:
     rest_seconds: float = 1.0
     """The source's motion over this time decides whether it rests."""
 
+    def __post_init__(self) -> None:
+        # a zero step would never finish the descent; a negative one would climb
+        require_positive(self, "max_descent", "descent_step", "descent_step_seconds")
+        if not self.press >= 0:
+            raise VilError(f"config PlaceConfig.press must be >= 0, got {self.press!r}")
+
 
 @dataclass(frozen=True)
 class ExecuteConfig:
