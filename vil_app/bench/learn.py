@@ -103,7 +103,7 @@ def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int
     samples = sk.sample_grasps(n_grasps, rng)
     cat = get_category(sk.source_category)
     per = np.array_split(np.arange(n_grasps), n_instances)
-    exec_cfg = ExecuteConfig()
+    tcfg = transfer_config(ExecuteConfig(), seed)  # as vil-app execute transfers (seeded per instance)
     rows = []
     succ, rel = [], []
     t0 = time.perf_counter()
@@ -113,7 +113,7 @@ def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int
         obj = cat.sample("test", k)
         pts, _ = trimesh.sample.sample_surface(obj.mesh, len(sk.canonical_cloud), seed=seed + k)
         tg = transfer_grasps(field, sk.canonical_cloud, samples[idx], sk.hand_query_points, np.asarray(pts),
-                             transfer_config(exec_cfg, seed + k))
+                             dataclasses.replace(tcfg, seed=seed + k))
         T = tg.T_world_hand
         ok = [r.success for r in run_grasp_trials(obj, T, trial_cfg, seed=seed + k, workers=workers)]
         parts = grasp_parts(obj, T, hand)
@@ -125,7 +125,7 @@ def gmm_quality(skill_dir: Path, demo_dir: Path, n_grasps: int, n_instances: int
             "grasp_success": float(np.mean(succ)), "task_relevance": float(np.mean(rel)),
             "success_and_relevant": float(np.mean(np.array(succ) & np.array(rel))),
             "canonical_success_untransferred": float(np.mean(canon_ok)), "per_instance": rows,
-            "transfer": {k: v for k, v in dataclasses.asdict(transfer_config(exec_cfg, seed)).items() if k != "seed"},
+            "transfer": {k: v for k, v in dataclasses.asdict(tcfg).items() if k != "seed"},
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
